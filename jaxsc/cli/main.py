@@ -1,0 +1,53 @@
+"""The `jaxsc` console script: `jaxsc COMMAND [--flags]`.
+
+Each command is an absl app in its own module of `jaxsc.cli`; this module
+only picks the module and hands it the remaining arguments, so importing the
+package for one command never pays for the others.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+
+# Command name -> (module, one-line help). Explicit, so `jaxsc --help` lists
+# exactly what exists.
+COMMANDS = {
+  "demo": ("jaxsc.cli.demo", "complete a synthetic mug view, no data needed"),
+  "complete": ("jaxsc.cli.complete", "complete your own depth data"),
+  "views": ("jaxsc.cli.views", "synthesize partial views and a picture"),
+  "data": ("jaxsc.cli.data", "write a training dataset to disk"),
+  "train": ("jaxsc.cli.train", "train a model from a config"),
+  "evaluate": ("jaxsc.cli.evaluate", "score a model on a dataset split"),
+  "sweep": ("jaxsc.cli.sweep", "tune thresholds on a validation split"),
+}
+
+
+def _usage() -> str:
+  lines = ["usage: jaxsc COMMAND [--flags]", "", "commands:"]
+  for name, (module, text) in COMMANDS.items():
+    if importlib.util.find_spec(module) is not None:
+      lines.append(f"  {name:<10} {text}")
+  lines.append("")
+  lines.append("`jaxsc COMMAND --help` lists a command's flags.")
+  return "\n".join(lines)
+
+
+def run(argv: list[str] | None = None) -> None:
+  """Entry point of the console script."""
+  argv = list(sys.argv if argv is None else argv)
+  if len(argv) < 2 or argv[1] in ("-h", "--help", "help"):
+    print(_usage())
+    sys.exit(0 if len(argv) >= 2 else 2)
+  name = argv[1]
+  entry = COMMANDS.get(name)
+  if entry is None or importlib.util.find_spec(entry[0]) is None:
+    print(f"jaxsc: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+    sys.exit(2)
+  module = importlib.import_module(entry[0])
+  module.run([f"jaxsc {name}"] + argv[2:])
+
+
+if __name__ == "__main__":
+  run()
