@@ -18,6 +18,7 @@ COMMANDS = {
   "complete": ("jaxsc.cli.complete", "complete your own depth data"),
   "views": ("jaxsc.cli.views", "synthesize partial views and a picture"),
   "data": ("jaxsc.cli.data", "write a training dataset to disk"),
+  "figure": ("jaxsc.cli.figure", "draw a view's uncertain region (Fig. 1)"),
   "train": ("jaxsc.cli.train", "train a model from a config"),
   "evaluate": ("jaxsc.cli.evaluate", "score a model on a dataset split"),
   "sweep": ("jaxsc.cli.sweep", "tune thresholds on a validation split"),
