@@ -1,0 +1,140 @@
+"""Dense evaluation of a query function on the voxel centres of the cube.
+
+A `VoxelGrid` of resolution `r` covers the model's cube `[-h, h]^3`,
+`h = (1 + padding) / 2` (padding 1.5: `[-1.25, 1.25]^3`), with `r` voxels of
+side `2h / r` per axis; values live at the voxel centres
+`-h + (i + 0.5) * 2h / r`, as in the official mesh generation and in
+`geometry/voxels.py`. Grid arrays are `(r, r, r)` (or `(b, r, r, r)`)
+indexed `[x, y, z]`, x slowest; flat index `(i * r + j) * r + k`.
+
+Points are generated chunk by chunk, so a 256^3 evaluation holds one chunk
+of points and the float32 result, never the 16.7 M x 3 point array.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from jaxsc.meshing import chunks
+
+
+@dataclasses.dataclass(frozen=True)
+class VoxelGrid:
+  """Voxel centres of the padded cube, centred on the origin.
+
+  Attributes:
+    resolution: voxels per axis, `r >= 2`.
+    padding: the cube's side is `1 + padding`.
+  """
+
+  resolution: int = 128
+  padding: float = 1.5
+
+  def __post_init__(self):
+    if not isinstance(self.resolution, int | np.integer) or (
+        self.resolution < 2):
+      raise ValueError(f"resolution must be an integer >= 2, got "
+                       f"{self.resolution!r}")
+    if not self.padding > -1.0:
+      raise ValueError(f"padding must exceed -1 (cube side 1 + padding), "
+                       f"got {self.padding}")
+
+  @property
+  def num_points(self) -> int:
+    """`r^3`."""
+    return int(self.resolution) ** 3
+
+  @property
+  def voxel_size(self) -> float:
+    """Side of one voxel, `(1 + padding) / r`."""
+    return (1.0 + self.padding) / self.resolution
+
+  @property
+  def origin(self) -> float:
+    """Coordinate of the first voxel centre on every axis."""
+    return -(1.0 + self.padding) / 2.0 + self.voxel_size / 2.0
+
+  def axis(self) -> np.ndarray:
+    """`(r,)` float32 voxel-centre coordinates along one axis."""
+    return self.index_to_points(np.arange(self.resolution)).astype(
+      np.float32)
+
+  def index_to_points(self, index) -> np.ndarray:
+    """Maps grid index coordinates (integer or fractional) to the frame.
+
+    Args:
+      index: `(...)` index coordinates, e.g. `(k, 3)` marching-cubes
+        vertices in voxel units.
+
+    Returns:
+      `(...)` float64 coordinates `origin + index * voxel_size`.
+    """
+    return self.origin + np.asarray(index, np.float64) * self.voxel_size
+
+  def points(self, flat_index) -> np.ndarray:
+    """Voxel centres of flat indices.
+
+    Args:
+      flat_index: `(k,)` integers in `[0, r^3)`.
+
+    Returns:
+      `(k, 3)` float32 centres, columns (x, y, z).
+    """
+    r = self.resolution
+    ijk = np.stack(np.unravel_index(flat_index, (r, r, r)), axis=-1)
+    return self.index_to_points(ijk).astype(np.float32)
+
+
+def evaluate_grid(fn: Callable, *, resolution: int = 128,
+                  padding: float = 1.5,
+                  chunk_size: int = chunks.DEFAULT_CHUNK_SIZE,
+                  batch_size: int | None = None):
+  """Evaluates a query function at every voxel centre of the cube.
+
+  Args:
+    fn: `(c, 3) -> pytree of (c, ...)`, or with `batch_size`
+      `(b, c, 3) -> pytree of (b, c, ...)` (the same points for every
+      shape), `c = chunk_size`; usually jitted.
+    resolution: voxels per axis, `r`.
+    padding: cube side `1 + padding`.
+    chunk_size: points per call of `fn`.
+    batch_size: number of shapes `b` the query function evaluates at once,
+      or None for an unbatched function.
+
+  Returns:
+    `fn`'s pytree with leaves `(r, r, r, ...)` or `(b, r, r, r, ...)`, as
+    numpy arrays indexed `[x, y, z]`.
+  """
+  grid = VoxelGrid(resolution, padding)
+  chunks.check_chunk_size(chunk_size)
+  if batch_size is not None and (
+      not isinstance(batch_size, int | np.integer) or batch_size < 1):
+    raise ValueError(f"batch_size must be None or a positive integer, got "
+                     f"{batch_size!r}")
+  total = grid.num_points
+
+  def make_chunk(start: int) -> np.ndarray:
+    # Clamping the indices pads the last chunk with its final point.
+    index = np.minimum(np.arange(start, start + chunk_size), total - 1)
+    points = grid.points(index)
+    if batch_size is None:
+      return points
+    return np.broadcast_to(points, (batch_size, *points.shape))
+
+  point_axis = 0 if batch_size is None else 1
+  flat = chunks.map_chunks(fn, make_chunk, total, chunk_size, point_axis)
+  return _unflatten(flat, point_axis, resolution)
+
+
+def _unflatten(tree, point_axis: int, resolution: int):
+  """Reshapes the flat point axis of every leaf into `(r, r, r)`."""
+  def one(leaf):
+    shape = (*leaf.shape[:point_axis], resolution, resolution, resolution,
+             *leaf.shape[point_axis + 1:])
+    return leaf.reshape(shape)
+
+  return jax.tree.map(one, tree)

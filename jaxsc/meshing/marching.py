@@ -1,0 +1,93 @@
+"""Marching cubes on a voxel-centre grid of logits, in the grid's frame.
+
+The region meshed is `{values >= level}`, e.g. occupancy logits at
+`logit(tau)`. The grid is padded by one voxel of a very negative value so
+regions touching the cube's faces still give closed (watertight) meshes, as
+the official generator does (pad -1e6). Vertices come out in the grid's
+frame (`VoxelGrid.index_to_points`: the net frame for model grids), then
+pass through an optional 4x4 affine to the caller's frame. Faces are wound
+so normals point out of the region (positive signed volume).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import skimage.measure
+import trimesh
+
+from jaxsc.meshing.grid import VoxelGrid
+
+# Far below any logit a float32 network emits, and exactly representable.
+PAD_VALUE = -1e6
+
+
+def _check_values(values, level: float) -> np.ndarray:
+  values = np.asarray(values, np.float32)
+  if values.ndim != 3 or len(set(values.shape)) != 1:
+    raise ValueError(f"values: expected a cubic (r, r, r) grid, got shape "
+                     f"{values.shape}")
+  if values.shape[0] < 2:
+    raise ValueError(f"values: need at least 2 voxels per axis, got "
+                     f"{values.shape}")
+  if not np.isfinite(values).all():
+    raise ValueError("values: contains NaN or infinite entries")
+  if not np.isfinite(level) or level <= PAD_VALUE:
+    raise ValueError(f"level must be finite and above {PAD_VALUE}, got "
+                     f"{level}")
+  return values
+
+
+def transform_mesh(mesh: trimesh.Trimesh, affine) -> trimesh.Trimesh:
+  """Applies a 4x4 affine to a mesh's vertices, keeping normals outward.
+
+  Args:
+    mesh: any triangle mesh.
+    affine: `(4, 4)` matrix acting on column vectors `[x, y, z, 1]`.
+
+  Returns:
+    A new mesh; faces are flipped if the affine mirrors (negative det).
+  """
+  affine = np.asarray(affine, np.float64)
+  if affine.shape != (4, 4) or not np.isfinite(affine).all():
+    raise ValueError(f"affine: expected a finite (4, 4) matrix, got shape "
+                     f"{affine.shape}")
+  linear = affine[:3, :3]
+  det = np.linalg.det(linear)
+  if abs(det) < 1e-12:
+    raise ValueError("affine: the linear part is singular")
+  vertices = mesh.vertices @ linear.T + affine[:3, 3]
+  faces = mesh.faces[:, ::-1] if det < 0 else mesh.faces
+  return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def extract_mesh(values, level: float = 0.0, *, padding: float = 1.5,
+                 affine=None) -> trimesh.Trimesh:
+  """Meshes the region `{values >= level}` of a voxel-centre grid.
+
+  Args:
+    values: `(r, r, r)` field (logits) at the centres of
+      `VoxelGrid(r, padding)`, indexed `[x, y, z]`.
+    level: iso-level, e.g. `logit(tau)`; 0 is `tau = 0.5`.
+    padding: the grid's cube side is `1 + padding`.
+    affine: optional `(4, 4)` map from the grid's frame to the caller's.
+
+  Returns:
+    A closed triangle mesh (empty if no value reaches `level`), vertices
+    `(v, 3)` float64, faces `(f, 3)` int64.
+  """
+  values = _check_values(values, level)
+  grid = VoxelGrid(values.shape[0], padding)
+  if not (values >= level).any():
+    mesh = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
+                           process=False)
+  else:
+    padded = np.pad(values, 1, constant_values=PAD_VALUE)
+    # "ascent": values increase into the region, so skimage winds faces
+    # with normals pointing down the gradient, out of the region.
+    vertices, faces, _, _ = skimage.measure.marching_cubes(
+      padded, level, gradient_direction="ascent")
+    mesh = trimesh.Trimesh(grid.index_to_points(vertices - 1.0),
+                           faces.astype(np.int64), process=False)
+  if affine is not None:
+    mesh = transform_mesh(mesh, affine)
+  return mesh

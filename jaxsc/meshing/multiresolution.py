@@ -1,0 +1,206 @@
+"""Multiresolution evaluation of a scalar field near one of its level sets.
+
+The idea of ONet/ConvONet's MISE, in numpy with no compiled extension:
+evaluate a coarse lattice, and at each finer level evaluate only the points
+inside cells whose corners straddle the level (plus `dilation` rings of
+neighbouring cells); elsewhere take trilinear interpolation of the coarser
+level, which never crosses the level inside a cell whose corners do not.
+
+The lattices are subsets of the final `VoxelGrid`'s voxel centres: level
+`l` holds every `s`-th centre per axis (`s = resolution / (base * 2^l)`)
+plus the last one, so the finest level is the dense grid itself and the
+values at evaluated points are exactly the dense grid's. Query sets are
+padded to whole chunks by `query_in_chunks`, so a jitted field compiles
+once for all levels; each shape of a batch refines its own cells.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from collections.abc import Callable
+
+import numpy as np
+import scipy.ndimage
+
+from jaxsc.meshing import chunks
+from jaxsc.meshing.grid import VoxelGrid
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiresGrid:
+  """Field values on the fine grid after multiresolution evaluation.
+
+  Attributes:
+    values: `(r, r, r)` or `(b, r, r, r)` float32, exact where `evaluated`,
+      interpolated elsewhere.
+    evaluated: same shape, bool: where the query function was called.
+  """
+
+  values: np.ndarray
+  evaluated: np.ndarray
+
+  @property
+  def num_evaluated(self) -> int:
+    """Points the query function was evaluated at, over all shapes."""
+    return int(self.evaluated.sum())
+
+
+def _lattice(resolution: int, stride: int) -> np.ndarray:
+  """Fine-grid indices of one level: every `stride`-th, plus the last."""
+  return np.unique(np.r_[np.arange(0, resolution, stride), resolution - 1])
+
+
+def _straddling(above: np.ndarray) -> np.ndarray:
+  """`(b, n, n, n)` corner signs -> `(b, n-1, n-1, n-1)` cells crossed."""
+  n = above.shape[1]
+  any_above = np.zeros((above.shape[0],) + (n - 1,) * 3, bool)
+  all_above = np.ones_like(any_above)
+  for dx, dy, dz in itertools.product((0, 1), repeat=3):
+    corner = above[:, dx:n - 1 + dx, dy:n - 1 + dy, dz:n - 1 + dz]
+    any_above |= corner
+    all_above &= corner
+  return any_above & ~all_above
+
+
+def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
+  """Linear interpolation of a lattice axis at finer lattice positions."""
+  left = np.clip(np.searchsorted(coarse, fine, "right") - 1, 0,
+                 len(coarse) - 2)
+  weight = (fine - coarse[left]) / (coarse[left + 1] - coarse[left])
+  shape = [1] * values.ndim
+  shape[axis] = len(fine)
+  weight = weight.reshape(shape).astype(values.dtype)
+  a = np.take(values, left, axis=axis)
+  b = np.take(values, left + 1, axis=axis)
+  return a + weight * (b - a)
+
+
+def _upsample(values, coarse, fine) -> np.ndarray:
+  """Trilinear interpolation from one level's lattice to the next's."""
+  for axis in (1, 2, 3):
+    values = _interpolate_axis(values, coarse, fine, axis)
+  return values
+
+
+def _embed(mask, coarse, fine) -> np.ndarray:
+  """A coarse-lattice mask on the fine lattice, False at new points."""
+  pos = np.searchsorted(fine, coarse)
+  out = np.zeros((mask.shape[0],) + (len(fine),) * 3, bool)
+  out[:, pos[:, None, None], pos[None, :, None], pos[None, None, :]] = mask
+  return out
+
+
+def _covered(opened, coarse, fine) -> np.ndarray:
+  """Fine-lattice points inside (or on) an opened coarse cell."""
+  # A point on a coarse lattice plane belongs to the cells on both sides.
+  c0 = np.clip(np.searchsorted(coarse, fine, "right") - 1, 0,
+               len(coarse) - 2)
+  c1 = np.where((fine == coarse[c0]) & (c0 > 0), c0 - 1, c0)
+  # "Any of the 2 x 2 x 2 candidate cells" factors into one OR per axis.
+  for axis in (1, 2, 3):
+    opened = np.take(opened, c0, axis=axis) | np.take(opened, c1, axis=axis)
+  return opened
+
+
+def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
+                     batched) -> None:
+  """Evaluates `fn` where `todo` and writes the results into `values`."""
+  flat = todo.reshape(todo.shape[0], -1)
+  counts = flat.sum(axis=1)
+  width = int(counts.max())
+  if width == 0:
+    return
+  n = len(lattice)
+  rows = []
+  for mask in flat:
+    index = np.flatnonzero(mask)
+    # Rows shorter than the widest repeat their last point (any point when
+    # empty); the extra values are computed and dropped.
+    index = np.resize(index, width) if index.size else np.zeros(width, int)
+    ijk = lattice[np.stack(np.unravel_index(index, (n, n, n)), axis=-1)]
+    rows.append(grid.index_to_points(ijk).astype(np.float32))
+  points = np.stack(rows)
+  out = chunks.query_in_chunks(fn, points if batched else points[0],
+                               chunk_size)
+  if not isinstance(out, np.ndarray) or out.size != todo.shape[0] * width:
+    raise ValueError("fn must return one scalar per point, (c,) or (b, c)")
+  out = out.astype(np.float32).reshape(todo.shape[0], width)
+  # Boolean indexing walks `todo` in C order: shape by shape, each in the
+  # order of its flatnonzero, as the rows were built.
+  values[todo] = np.concatenate(
+    [out[row, :count] for row, count in enumerate(counts)])
+
+
+def _check_levels(resolution: int, base_resolution: int) -> int:
+  """Validates the resolutions; returns the stride of the base level."""
+  for name, value in (("resolution", resolution),
+                      ("base_resolution", base_resolution)):
+    if not isinstance(value, int | np.integer) or value < 2:
+      raise ValueError(f"{name} must be an integer >= 2, got {value!r}")
+  stride = resolution // base_resolution
+  if stride * base_resolution != resolution or stride & (stride - 1):
+    raise ValueError(f"resolution must be base_resolution times a power of "
+                     f"2, got resolution={resolution}, "
+                     f"base_resolution={base_resolution}")
+  return stride
+
+
+def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
+                      base_resolution: int = 32, padding: float = 1.5,
+                      chunk_size: int = 16384,
+                      batch_size: int | None = None,
+                      dilation: int = 1) -> MultiresGrid:
+  """Evaluates a scalar field on the fine grid, densely only near a level.
+
+  Args:
+    fn: `(c, 3) -> (c,)`, or with `batch_size` `(b, c, 3) -> (b, c)`, the
+      scalar field (occupancy logits, a class-vs-rest logit, a rule's
+      `masked_field`); usually jitted.
+    level: the iso-level whose neighbourhood is refined, in `fn`'s units
+      (e.g. `logit(tau)`).
+    resolution: final voxels per axis `r`, `base_resolution * 2^k`.
+    base_resolution: cells per axis of the first, dense level.
+    padding: cube side `1 + padding`.
+    chunk_size: points per call of `fn`.
+    batch_size: number of shapes `b`, or None for an unbatched `fn`.
+    dilation: rings of neighbour cells refined around crossed cells; 1
+      catches surfaces that cross a cell's faces between its corners.
+
+  Returns:
+    A `MultiresGrid` on the `VoxelGrid(resolution, padding)` centres.
+  """
+  stride = _check_levels(resolution, base_resolution)
+  chunks.check_chunk_size(chunk_size)
+  if not isinstance(dilation, int | np.integer) or dilation < 0:
+    raise ValueError(f"dilation must be a non-negative integer, got "
+                     f"{dilation!r}")
+  if batch_size is not None and (
+      not isinstance(batch_size, int | np.integer) or batch_size < 1):
+    raise ValueError(f"batch_size must be None or a positive integer, got "
+                     f"{batch_size!r}")
+  grid = VoxelGrid(resolution, padding)
+  b = 1 if batch_size is None else batch_size
+  lattice = _lattice(resolution, stride)
+  shape = (b,) + (len(lattice),) * 3
+  values = np.zeros(shape, np.float32)
+  evaluated = np.ones(shape, bool)
+  _evaluate_points(fn, grid, evaluated, lattice, values, chunk_size,
+                   batch_size is not None)
+  while stride > 1:
+    opened = _straddling(values >= level)
+    if dilation:
+      opened = scipy.ndimage.binary_dilation(
+        opened, np.ones((1, 3, 3, 3), bool), iterations=dilation)
+    stride //= 2
+    fine = _lattice(resolution, stride)
+    values = _upsample(values, lattice, fine)
+    evaluated = _embed(evaluated, lattice, fine)
+    todo = _covered(opened, lattice, fine) & ~evaluated
+    _evaluate_points(fn, grid, todo, fine, values, chunk_size,
+                     batch_size is not None)
+    evaluated |= todo
+    lattice = fine
+  if batch_size is None:
+    return MultiresGrid(values[0], evaluated[0])
+  return MultiresGrid(values, evaluated)

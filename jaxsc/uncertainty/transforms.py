@@ -1,0 +1,139 @@
+"""Uncertainty as a transform of the query function, not a new model class.
+
+Each transform takes a model's pure query function and returns another pure
+function of the same arguments, ready for `jax.jit` (jit the result; the
+transforms do not) and for `meshing.query_in_chunks`:
+
+  * `value_and_grad_norm`: `(params, field, points) -> (logits, |grad|)`,
+    the gradient criterion of the binary method;
+  * `mean_and_variance`: `(params, cloud, points, key) -> (mean, variance)`
+    of the probabilities over `s` stochastic passes (MC dropout, VAE);
+  * `class_vs_rest`: a trinary model's class as a binary logit, so the
+    occupied or the uncertain class meshes like a binary model.
+
+Points are `(b, m, 3)` and logits `(b, m)` (binary) or `(b, m, k)`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsc.uncertainty import measures
+
+_OF = ("logit", "prob")
+
+
+def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
+                        ) -> Callable:
+  """Adds the norm of the occupancy gradient wrt each query point.
+
+  One backward pass serves all points: a decoder that treats query points
+  independently has `d(sum_j l_j) / dp_i = dl_i / dp_i`. The probability's
+  gradient follows from the logit's by the chain rule,
+  `grad sigmoid(l) = sigmoid(l) (1 - sigmoid(l)) grad l`, so `of` costs
+  nothing.
+
+  `of="logit"` (default) is the official code's choice, `of="prob"` the
+  paper's; which separates the uncertain region better is for trained
+  models to decide.
+
+  Args:
+    logits_fn: `(params, field, points) -> logits`, points `(b, m, 3)`,
+      logits `(b, m)`; each logit may depend on its own point only.
+    of: `"logit"` or `"prob"`: the quantity whose gradient is measured.
+
+  Returns:
+    `(params, field, points) -> (logits (b, m), grad_norm (b, m))`.
+  """
+  if of not in _OF:
+    raise ValueError(f"of must be one of {_OF}, got {of!r}")
+
+  def wrapped(params, field, points):
+    def total(points):
+      logits = logits_fn(params, field, points)
+      return jnp.sum(logits), logits
+
+    grad, logits = jax.grad(total, has_aux=True)(points)
+    if grad.shape[:-1] != logits.shape:
+      raise ValueError(f"logits_fn must return one logit per point, got "
+                       f"logits {logits.shape} for points {points.shape}")
+    norm = jnp.linalg.norm(grad, axis=-1)
+    if of == "prob":
+      probs = jax.nn.sigmoid(logits)
+      norm = probs * (1.0 - probs) * norm
+    return logits, norm
+
+  return wrapped
+
+
+def mean_and_variance(sample_fn: Callable, num_samples: int = 20
+                      ) -> Callable:
+  """Mean and unbiased variance of the probabilities of stochastic passes.
+
+  Pass `t` uses key `t` of `jax.random.split(key, num_samples)`, so the
+  same `key` draws the same `s` networks (dropout masks, VAE latents) for
+  every chunk of query points: bind one key per view when chunking.
+
+  Args:
+    sample_fn: `(params, cloud, points, key) -> logits`, one stochastic
+      pass; points `(b, m, 3)`, logits `(b, m)`.
+    num_samples: passes `s >= 2` (20 in the paper).
+
+  Returns:
+    `(params, cloud, points, key) -> (mean_probs (b, m), variance (b, m))`.
+  """
+  if not isinstance(num_samples, int | np.integer) or num_samples < 2:
+    raise ValueError(f"num_samples must be an integer >= 2, got "
+                     f"{num_samples!r}")
+
+  def wrapped(params, cloud, points, key):
+    keys = jax.random.split(key, num_samples)
+    logits = jax.vmap(lambda k: sample_fn(params, cloud, points, k))(keys)
+    probs = jax.nn.sigmoid(logits)
+    return (measures.sample_mean(probs, xnp=jnp),
+            measures.sample_variance(probs, xnp=jnp))
+
+  return wrapped
+
+
+def class_vs_rest_logit(logits, cls: int, xnp=np):
+  """Binary logit of one class against all others.
+
+  Args:
+    logits: `(..., k)` class logits.
+    cls: the class index in `[0, k)`.
+    xnp: `numpy` or `jax.numpy`.
+
+  Returns:
+    `(...)` `l_c - logsumexp(l_others)`; its sigmoid is the softmax
+    probability of class `cls`, so marching cubes at `logit(t)` meshes
+    `{p_c >= t}`.
+  """
+  k = logits.shape[-1]
+  if not 0 <= cls < k:
+    raise ValueError(f"cls must be in [0, {k}), got {cls}")
+  others = xnp.stack([logits[..., i] for i in range(k) if i != cls], -1)
+  peak = xnp.max(others, axis=-1, keepdims=True)
+  rest = xnp.log(xnp.sum(xnp.exp(others - peak), axis=-1)) + peak[..., 0]
+  return logits[..., cls] - rest
+
+
+def class_vs_rest(logits_fn: Callable, cls: int) -> Callable:
+  """A trinary query function as the binary logit of one class.
+
+  Args:
+    logits_fn: `(params, field, points) -> logits (b, m, k)`.
+    cls: the class to extract (1 occupied, 2 uncertain).
+
+  Returns:
+    `(params, field, points) -> (b, m)` logits of `cls` against the rest.
+  """
+  def wrapped(params, field, points):
+    return class_vs_rest_logit(logits_fn(params, field, points), cls,
+                               xnp=jnp)
+
+  return wrapped

@@ -1,0 +1,134 @@
+"""Multiresolution evaluation reproduces the dense grid's surface."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from absl.testing import absltest
+
+from jaxsc import metrics
+from jaxsc.meshing import grid, marching, multiresolution
+from jaxsc.uncertainty import measures, rules, transforms
+
+
+def _counting(fn, traces):
+  def traced(points):
+    traces.append(points.shape)
+    return fn(points)
+
+  return jax.jit(traced)
+
+
+def _sphere(points, radius=0.75):
+  return 20.0 * (radius - jnp.linalg.norm(points, axis=-1))
+
+
+def _trinary(points):
+  """Free / occupied / uncertain logits: a ball with a blob beside it."""
+  body = _sphere(points, 0.5)
+  blob = 8.0 * (0.3 - jnp.linalg.norm(points - jnp.array([[0.85, 0, 0]]),
+                                      axis=-1))
+  return jnp.stack([jnp.zeros_like(body), body, blob], axis=-1)
+
+
+def _vertex_chamfer(a, b):
+  return metrics.chamfer_l1_points(a.vertices, b.vertices, np.zeros(3), 1.0)
+
+
+class MultiresTest(absltest.TestCase):
+
+  @classmethod
+  def setUpClass(cls):
+    super().setUpClass()
+    cls.traces = []
+    cls.fn = _counting(_sphere, cls.traces)
+    cls.dense = grid.evaluate_grid(cls.fn, resolution=128, chunk_size=16384)
+    cls.multi = multiresolution.evaluate_multires(cls.fn, 0.0,
+                                                  chunk_size=16384)
+
+  def test_same_surface_as_dense_for_a_fifth_of_the_points(self):
+    self.assertLessEqual(self.multi.num_evaluated, 0.2 * 128**3)
+    dense_mesh = marching.extract_mesh(self.dense, 0.0)
+    multi_mesh = marching.extract_mesh(self.multi.values, 0.0)
+    self.assertLessEqual(_vertex_chamfer(dense_mesh, multi_mesh), 1e-3)
+    self.assertTrue(multi_mesh.is_watertight)
+
+  def test_evaluated_values_are_the_dense_values(self):
+    np.testing.assert_array_equal(self.multi.values[self.multi.evaluated],
+                                  self.dense[self.multi.evaluated])
+    # Interpolated values keep the dense grid's side of the level.
+    np.testing.assert_array_equal(self.multi.values >= 0, self.dense >= 0)
+
+  def test_one_compilation_for_all_levels(self):
+    self.assertEqual(self.traces, [(16384, 3)])
+
+  def test_uncertain_class_of_a_trinary_field(self):
+    fn = jax.jit(lambda p: transforms.class_vs_rest_logit(_trinary(p), 2,
+                                                          xnp=jnp))
+    level = float(np.log(0.2 / 0.8))
+    dense = grid.evaluate_grid(fn, resolution=64)
+    multi = multiresolution.evaluate_multires(fn, level, resolution=64,
+                                              base_resolution=16)
+    self.assertLess(multi.num_evaluated, 0.5 * 64**3)
+    dense_mesh = marching.extract_mesh(dense, level)
+    multi_mesh = marching.extract_mesh(multi.values, level)
+    self.assertGreater(len(dense_mesh.faces), 1000)
+    self.assertLessEqual(_vertex_chamfer(dense_mesh, multi_mesh), 1e-3)
+
+  def test_uncertain_region_of_the_gradient_rule(self):
+    def logits_fn(params, field, points):
+      # A sharp ball and, beside it, a soft blob peaking at p = 0.2.
+      ball = _sphere(points, 0.5)
+      centre = jnp.array([0.9, 0.0, 0.0])[None, None]
+      blob = field - params * jnp.linalg.norm(points - centre, axis=-1)
+      return jnp.maximum(ball, blob)
+
+    grad_fn = transforms.value_and_grad_norm(logits_fn)
+    blob_logit = float(measures.logit(0.2))
+    stats = jax.jit(lambda p: grad_fn(4.0, blob_logit, p))
+    level = float(measures.logit(0.02))
+    # The rule's average is the dense grid's, fixed for both evaluations.
+    _, norm = grid.evaluate_grid(stats, resolution=64, batch_size=1)
+    reference = float(norm.mean())
+
+    @jax.jit
+    def field(points):
+      logits, norm = stats(points)
+      regions = rules.gradient_rule(logits, norm, tau=0.5, tau_u=0.02,
+                                    reference=reference, xnp=jnp)
+      return rules.masked_field(logits, regions.uncertain, level, xnp=jnp)
+
+    dense = grid.evaluate_grid(field, resolution=64, batch_size=1)[0]
+    multi = multiresolution.evaluate_multires(field, level, resolution=64,
+                                              base_resolution=16,
+                                              batch_size=1)
+    self.assertLess(multi.num_evaluated, 0.5 * 64**3)
+    dense_mesh = marching.extract_mesh(dense, level)
+    self.assertGreater(len(dense_mesh.faces), 1000)
+    self.assertGreater(dense_mesh.vertices[:, 0].min(), 0.3)  # blob only
+    multi_mesh = marching.extract_mesh(multi.values[0], level)
+    self.assertLessEqual(_vertex_chamfer(dense_mesh, multi_mesh), 1e-3)
+
+  def test_batch_refines_each_shape_on_its_own(self):
+    radii = jnp.array([0.4, 0.8])
+    fn = jax.jit(lambda p: 20.0 * (radii[:, None]
+                                   - jnp.linalg.norm(p, axis=-1)))
+    multi = multiresolution.evaluate_multires(fn, 0.0, resolution=64,
+                                              base_resolution=16,
+                                              batch_size=2)
+    for b, radius in enumerate((0.4, 0.8)):
+      single = multiresolution.evaluate_multires(
+        jax.jit(lambda p, r=radius: _sphere(p, r)), 0.0, resolution=64,
+        base_resolution=16)
+      np.testing.assert_array_equal(multi.evaluated[b], single.evaluated)
+      np.testing.assert_allclose(multi.values[b], single.values, atol=1e-5)
+
+  def test_rejects_bad_resolutions(self):
+    with pytest.raises(ValueError, match="power of 2"):
+      multiresolution.evaluate_multires(self.fn, 0.0, resolution=96)
+    with pytest.raises(ValueError, match="dilation"):
+      multiresolution.evaluate_multires(self.fn, 0.0, dilation=-1)
+
+
+if __name__ == "__main__":
+  absltest.main()
