@@ -1,0 +1,95 @@
+"""Which objects a dataset holds, and how to rebuild each one's shape.
+
+An object's *source* is a small JSON dict: `{"kind": "procedural_mug",
+"seed": s}` or `{"kind": "mesh_file", "path": p, "up": a}`. Sources are
+fixed before any shard is written, stored in the shard headers and the
+manifest, and are all an evaluator needs to rebuild the ground-truth mesh.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import numpy as np
+
+from jaxsc.shapes import meshes, mugs
+from jaxsc.shapes.shape import Shape
+
+# Mixed into every procedural seed so dataset seeds and mug seeds differ.
+_MUG_STREAM = 0x6D7567
+
+
+def procedural_seed(root_seed: int, index: int,
+                    require_handle: bool) -> int:
+  """The mug seed of object `index`, the same for any worker count.
+
+  Args:
+    root_seed: the dataset seed.
+    index: the object's index.
+    require_handle: skip seeds whose mug has no handle.
+
+  Returns:
+    A non-negative int for `mugs.make_mug`.
+  """
+  for attempt in range(1000):
+    state = np.random.SeedSequence([root_seed, index, _MUG_STREAM, attempt])
+    seed = int(state.generate_state(1)[0] & 0x7FFFFFFF)
+    if not require_handle or mugs.sample_mug_params(seed).handle != "none":
+      return seed
+  raise RuntimeError("no mug with a handle in 1000 seeds (a bug)")
+
+
+def mesh_files(directory: str) -> list[str]:
+  """Mesh files under `directory`, recursively, in sorted order.
+
+  Raises:
+    ValueError: if `directory` is not a directory or holds no mesh file.
+  """
+  root = pathlib.Path(directory)
+  if not root.is_dir():
+    raise ValueError(f"--mesh_dir {directory}: not a directory")
+  files = sorted(str(p) for p in root.rglob("*")
+                 if p.is_file() and p.suffix.lower() in meshes.FORMATS)
+  if not files:
+    raise ValueError(f"--mesh_dir {directory}: no mesh file "
+                     f"({', '.join(meshes.FORMATS)})")
+  return files
+
+
+def object_sources(num_objects: int, seed: int, mesh_dir: str | None,
+                   up: str, require_handle: bool) -> list[dict]:
+  """The sources of a dataset's objects.
+
+  Args:
+    num_objects: how many objects (mesh directories: at most this many of
+      its files, in sorted order).
+    seed: the dataset seed.
+    mesh_dir: directory of mesh files, or None for procedural mugs.
+    up: the mesh files' up axis.
+    require_handle: procedural only, see `procedural_seed`.
+
+  Returns:
+    One source dict per object.
+  """
+  if mesh_dir is None:
+    return [{"kind": "procedural_mug",
+             "seed": procedural_seed(seed, i, require_handle)}
+            for i in range(num_objects)]
+  return [{"kind": "mesh_file", "path": os.path.abspath(p), "up": up}
+          for p in mesh_files(mesh_dir)[:num_objects]]
+
+
+def make_shape(source: dict) -> Shape:
+  """Builds the canonical `Shape` of a source.
+
+  Raises:
+    ValueError: for an unknown kind; `meshes.MeshError` for a mesh file
+      that cannot be read or repaired.
+  """
+  kind = source.get("kind")
+  if kind == "procedural_mug":
+    return mugs.make_mug(int(source["seed"]))
+  if kind == "mesh_file":
+    return meshes.load_mesh(source["path"], up=source["up"])
+  raise ValueError(f"unknown object source kind {kind!r}")
