@@ -1,0 +1,102 @@
+"""Completing views end to end: the API in steady state, and a fresh CLI.
+
+`complete_view_s`: one view (batch 1), cleanup-free, 128^3 multiresolution
+occupied and uncertain regions, meshes included, compiled functions warm.
+`complete_views_per_s_b16`: 16 views through `complete_many` at batch 16.
+`complete_first_call_s`: the first view of a fresh model (compilation).
+`complete_process_s`: a new `jaxsc complete` process on one PLY: imports,
+model load, compilation, completion and all five output files.
+
+The model is the committed trinary one when installed, else the paper's
+architecture (grid 32, 3 classes) with random weights: speed does not
+depend on the weights, though the refined surface area does a little.
+"""
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+
+import common  # noqa: E402
+import completion_helpers  # noqa: E402
+
+from jaxsc import api  # noqa: E402
+from jaxsc.data import augment  # noqa: E402
+from jaxsc.io import clouds  # noqa: E402
+
+RESOLUTION = 128
+BATCH = 16
+
+
+def _model(folder: str):
+  """The committed trinary model, or the paper architecture, random."""
+  if (api.ASSET_DIR / "trinary.npz").is_file():
+    return api.load_model("trinary"), "committed trinary"
+  path = os.path.join(folder, "paper_trinary.npz")
+  config = dict(arch="conv_onet_grid", num_classes=3, padding=1.5,
+                grid_resolution=32, decoder="mugs")
+  completion_helpers.write_random_model(path, config,
+                                        metadata={"num_points": 3000})
+  return api.load_model(path), "paper architecture, random weights"
+
+
+def _views(count: int) -> list[dict]:
+  """Noisy views of one mug from `count` azimuths, camera-frame inputs."""
+  rng = np.random.default_rng(0)
+  items = []
+  for azimuth in np.linspace(np.pi / 2, 3 * np.pi / 2, count):
+    _, view = completion_helpers.mug_view(float(azimuth))
+    points = augment.augment(view.points_cam, view.normals_cam, rng)
+    items.append({"points": points, "camera_to_world": view.camera_to_world})
+  return items
+
+
+def _process_seconds(model, points, folder: str) -> float:
+  """Wall time of a fresh `jaxsc complete` on one PLY."""
+  ply = os.path.join(folder, "view.ply")
+  clouds.write_cloud(ply, points)
+  command = [sys.executable, "-m", "jaxsc.cli.main", "complete", ply, "-o",
+             os.path.join(folder, "out"), "--model", str(model.path),
+             "--quiet"]
+  start = time.perf_counter()
+  subprocess.run(command, check=True, env=dict(os.environ,
+                                               JAX_PLATFORMS="cpu"))
+  return time.perf_counter() - start
+
+
+def run() -> list[dict]:
+  with tempfile.TemporaryDirectory() as folder:
+    model, weights = _model(folder)
+    items = _views(BATCH)
+    config = {"resolution": RESOLUTION, "multires": True,
+              "method": model.default_method, "model": weights,
+              "num_points": model.num_points}
+    first = common.time_first_call(
+      lambda: model.complete(**items[0], resolution=RESOLUTION))
+    single, _ = common.time_call(
+      lambda: model.complete(**items[0], resolution=RESOLUTION),
+      warmup=1, iters=3)
+    batched, _ = common.time_call(
+      lambda: model.complete_many(items, batch_size=BATCH,
+                                  resolution=RESOLUTION),
+      warmup=1, iters=1)
+    process = _process_seconds(model, items[0]["points"], folder)
+  return [
+    common.record("complete_view_s", single, "s", True, config),
+    common.record("complete_views_per_s_b16", BATCH / batched, "views/s",
+                  False, dict(config, batch_size=BATCH)),
+    common.record("complete_first_call_s", first, "s", True, config),
+    common.record("complete_process_s", process, "s", True,
+                  dict(config, outputs="mesh, uncertain, scene, preview, "
+                       "json")),
+  ]
+
+
+if __name__ == "__main__":
+  common.main(run)

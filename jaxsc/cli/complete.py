@@ -1,0 +1,330 @@
+r"""`jaxsc complete`: complete your own depth data.
+
+  jaxsc complete scan.ply -o out/
+  jaxsc complete depth.png --intrinsics 582.7 582.7 320.8 245.3 \
+      --mask mask.png --extrinsic pose.json -o out/
+  jaxsc complete captures/ --remove_plane --cluster --units mm -o out/
+
+INPUT is a point cloud in the camera frame (OpenCV axes: x right, y down,
+z forward; .ply, .pcd, .xyz, .npy/.npz (n, 3)) or a depth image (16-bit
+.png in millimetres, or .npy (h, w) float in --units) with --intrinsics.
+Several inputs or a directory run as one batch; a `<stem>.json` sidecar
+beside an input may hold its `intrinsics`, `camera_to_world` and `mask`.
+Each input writes OUT/<stem>/: mesh.ply, uncertain.ply, scene.glb,
+preview.png and result.json, in the input's frame and units (world frame
+with --frame world). Every length you give is in --units.
+
+Exit status: 0 if every input completed, 1 if any failed (the others still
+run), 2 for a usage error.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+
+from absl import app, flags
+
+from jaxsc.cli import command
+
+# This command's own flags (see `jaxsc.cli.command`).
+FLAGS = flags.FlagValues()
+
+
+def _define(kind, name, default, text, **kwargs):
+  return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
+                                          flag_values=FLAGS, **kwargs)
+
+
+_OUTPUT = _define("string", "output", None, "output folder", short_name="o")
+_MODEL = _define("string", "model", None,
+                 "model name (trinary, binary, dropout, vae) or .npz file; "
+                 "default: the method's committed model")
+_METHOD = _define("enum", "method", None,
+                  "uncertain-region method; default trinary (or the "
+                  "--model's own)",
+                  enum_values=["trinary", "gradient", "dropout", "vae"])
+_THRESHOLD = _define("float", "threshold", None,
+                     "occupancy threshold tau; default: the model's tuned")
+_UNCERTAIN = _define("float", "uncertain_threshold", None,
+                     "uncertainty threshold tau_u; default: the model's "
+                     "tuned")
+_RESOLUTION = _define("integer", "resolution", 128, "grid voxels per axis")
+_MULTIRES = _define("bool", "multires", True,
+                    "evaluate densely only near surfaces (--nomultires: a "
+                    "dense grid)")
+_FRAME = _define("enum", "frame", "input",
+                 "output frame: the input's camera frame, or the world "
+                 "(camera_to_world; else gravity-aligned) frame",
+                 enum_values=["input", "world"])
+_UNITS = _define("enum", "units", "m",
+                 "unit of input coordinates, of lengths given here and of "
+                 "outputs (16-bit PNG depth is always millimetres)",
+                 enum_values=["m", "cm", "mm"])
+_INTRINSICS = _define("string", "intrinsics", None,
+                      "depth camera: fx fy cx cy, the 9 numbers of a 3x3 K, "
+                      "or a JSON/text file")
+_MASK = _define("string", "mask", None,
+                "object mask image of a single depth input (non-zero = "
+                "object)")
+_EXTRINSIC = _define("string", "extrinsic", None,
+                     "camera_to_world pose in a z-up world: 16 (4x4) or 12 "
+                     "(3x4) numbers, or a JSON/NPY/text file")
+_GRAVITY = _define("string", "gravity", None,
+                   "gravity in camera coordinates, 3 numbers (an IMU "
+                   "reading)")
+_CROP = _define("string", "crop", None,
+                "keep points in the box lo_x lo_y lo_z hi_x hi_y hi_z of the "
+                "output frame (--frame)")
+_REMOVE_PLANE = _define("bool", "remove_plane", False,
+                        "remove the table plane (RANSAC)")
+_PLANE_DISTANCE = _define("float", "plane_distance", None,
+                          "plane inlier distance; default 6 mm")
+_CLUSTER = _define("bool", "cluster", False, "keep the largest cluster")
+_CLUSTER_GAP = _define("float", "cluster_gap", None,
+                       "gap that splits clusters; default 1 cm")
+_OUTLIERS = _define("bool", "remove_outliers", False,
+                    "statistical outlier removal")
+_OUTLIER_NEIGHBORS = _define("integer", "outlier_neighbors", 20,
+                             "k of the outlier test")
+_OUTLIER_STD = _define("float", "outlier_std", 3.0,
+                       "outlier cut, in standard deviations")
+_BATCH_SIZE = _define("integer", "batch_size", 8, "views per batch")
+_SEED = _define("integer", "seed", 0, "seed of resampling and sampling")
+_PREVIEW = _define("bool", "preview", True, "draw preview.png")
+_QUIET = _define("bool", "quiet", False, "print errors only")
+
+# Flags that take several numbers: `--intrinsics 1 2 3 4`.
+VECTOR_FLAGS = ("intrinsics", "extrinsic", "gravity", "crop")
+PROGRAM = "jaxsc complete"
+
+
+def split_values(text: str | None) -> list[str] | None:
+  """A vector flag's value as a list of numbers (as text) or one path."""
+  if text is None:
+    return None
+  parts = [p for p in text.replace(",", " ").split() if p]
+  return parts if all(command.is_number(p) for p in parts) else [text]
+
+
+def expand_inputs(args: list[str]) -> list[pathlib.Path]:
+  """Input paths, each directory replaced by its input files (sorted).
+
+  Sidecars (`.json`) and masks (`*_mask.*`) inside a directory are not
+  inputs. Missing paths are kept; they fail one by one.
+  """
+  from jaxsc.io import capture
+
+  out = []
+  for arg in args:
+    path = pathlib.Path(arg)
+    if not path.is_dir():
+      out.append(path)
+      continue
+    out.extend(sorted(p for p in path.iterdir() if p.is_file()
+                      and p.suffix.lower() in capture.INPUT_SUFFIXES
+                      and not p.stem.endswith("_mask")))
+  return out
+
+
+def output_names(paths: list[pathlib.Path]) -> list[str]:
+  """One folder name per input: its stem, numbered where stems repeat."""
+  seen, names = {}, []
+  for path in paths:
+    stem = path.stem
+    seen[stem] = seen.get(stem, 0) + 1
+    names.append(stem if seen[stem] == 1 else f"{stem}_{seen[stem]}")
+  return names
+
+
+def _cleanup(unit_scale: float):
+  """The cleanup flags in metres (lengths are given in --units)."""
+  from jaxsc import preprocess
+
+  crop = split_values(_CROP.value)
+  if crop is not None:
+    if len(crop) != 6:
+      raise app.UsageError(f"--crop needs 6 numbers (lo_x lo_y lo_z hi_x "
+                           f"hi_y hi_z), got {crop}", exitcode=2)
+    crop = ([float(v) for v in crop[:3]], [float(v) for v in crop[3:]])
+  defaults = preprocess.Cleanup()
+  lengths = {}
+  for flag, name in ((_PLANE_DISTANCE, "plane_distance"),
+                     (_CLUSTER_GAP, "cluster_gap")):
+    if flag.value is not None:
+      lengths[name] = flag.value * unit_scale
+  try:
+    return preprocess.Cleanup(
+      crop=crop, remove_plane=_REMOVE_PLANE.value,
+      cluster=_CLUSTER.value, remove_outliers=_OUTLIERS.value,
+      outlier_neighbors=_OUTLIER_NEIGHBORS.value,
+      outlier_std=_OUTLIER_STD.value,
+      plane_distance=lengths.get("plane_distance", defaults.plane_distance),
+      cluster_gap=lengths.get("cluster_gap", defaults.cluster_gap))
+  except ValueError as err:
+    raise app.UsageError(str(err), exitcode=2) from None
+
+
+class _Log:
+  """Messages on stderr; progress and summaries unless --quiet."""
+
+  def __init__(self, quiet: bool):
+    self.quiet = quiet
+
+  def error(self, text: str) -> None:
+    print(f"error: {text}", file=sys.stderr)
+
+  def warning(self, source: str, text: str) -> None:
+    if not self.quiet:
+      print(f"warning: {source}: {text}", file=sys.stderr)
+
+  def info(self, text: str) -> None:
+    if not self.quiet:
+      print(text)
+
+
+def _load_captures(paths, log):
+  """Captures of the inputs, or their InputErrors, and the load times."""
+  from jaxsc.io import capture
+  from jaxsc.io.errors import InputError
+
+  mask = _MASK.value
+  out, seconds = [], []
+  for path in paths:
+    start = time.perf_counter()
+    try:
+      out.append(capture.load_capture(
+        path, units=_UNITS.value, intrinsics=split_values(_INTRINSICS.value),
+        mask=mask, camera_to_world=split_values(_EXTRINSIC.value),
+        gravity=split_values(_GRAVITY.value)))
+    except InputError as err:
+      log.error(str(err))
+      out.append(err)
+    seconds.append(time.perf_counter() - start)
+  return out, seconds
+
+
+def _settings_kwargs(cleanup) -> dict:
+  return dict(method=_METHOD.value, threshold=_THRESHOLD.value,
+              uncertain_threshold=_UNCERTAIN.value,
+              resolution=_RESOLUTION.value, multires=_MULTIRES.value,
+              frame=_FRAME.value, cleanup=cleanup, seed=_SEED.value)
+
+
+def _load_model(log):
+  """The model, or None after printing why it cannot be loaded."""
+  from jaxsc import api, methods
+  from jaxsc.io.errors import InputError
+
+  name = _MODEL.value or methods.DEFAULT_MODELS[_METHOD.value or "trinary"]
+  try:
+    return api.load_model(name)
+  except InputError as err:
+    log.error(str(err))
+    return None
+
+
+def _save(results, names, load_seconds, log) -> int:
+  """Writes each result; returns the number of failed inputs."""
+  from jaxsc.io.errors import InputError
+
+  failed = 0
+  for result, name, seconds in zip(results, names, load_seconds,
+                                   strict=True):
+    if isinstance(result, InputError):
+      log.error(str(result))
+      failed += 1
+      continue
+    if result is None:  # the input failed to load; already reported
+      failed += 1
+      continue
+    result.timings["load"] = seconds
+    for text in result.warnings:
+      log.warning(result.source, text)
+    folder = pathlib.Path(_OUTPUT.value) / name
+    start = time.perf_counter()
+    try:
+      result.save(folder, preview=_PREVIEW.value)
+    except OSError as err:
+      log.error(f"{result.source}: cannot write {folder} ({err})")
+      failed += 1
+      continue
+    volumes = result.volumes
+    log.info(f"{result.source}: occupied {volumes['occupied']:.4g} "
+             f"{result.units}^3, uncertain {volumes['uncertain']:.4g} "
+             f"{result.units}^3 -> {folder}/ "
+             f"({time.perf_counter() - start:.1f} s to write)")
+  return failed
+
+
+def complete_files(args: list[str]) -> int:
+  """Runs the command on positional arguments; returns the exit status."""
+  if not args:
+    raise app.UsageError("give at least one INPUT (file or directory)",
+                         exitcode=2)
+  if _OUTPUT.value is None:
+    raise app.UsageError("give an output folder: -o OUT/", exitcode=2)
+  from jaxsc.io import capture
+  from jaxsc.io.errors import InputError
+
+  paths = expand_inputs(args)
+  if not paths:
+    raise app.UsageError(f"no input files in {args}", exitcode=2)
+  if _MASK.value is not None and len(paths) > 1:
+    raise app.UsageError("--mask is for a single input; give batches their "
+                         "masks in sidecar JSON files", exitcode=2)
+  if _BATCH_SIZE.value < 1:
+    raise app.UsageError("--batch_size must be >= 1", exitcode=2)
+  log = _Log(_QUIET.value)
+  unit_scale = capture.UNITS[_UNITS.value]
+  kwargs = _settings_kwargs(_cleanup(unit_scale))
+  model = _load_model(log)
+  if model is None:
+    return 1
+  try:
+    model.settings(**kwargs)
+  except InputError as err:  # the model cannot run the method
+    log.error(str(err))
+    return 1
+  except ValueError as err:
+    raise app.UsageError(str(err), exitcode=2) from None
+  captures, load_seconds = _load_captures(paths, log)
+  ready = [c for c in captures if not isinstance(c, Exception)]
+  log.info(f"completing {len(ready)} of {len(paths)} input(s) with "
+           f"{model.id} ({kwargs['method'] or model.default_method})")
+  results = _complete(model, ready, kwargs, log)
+  merged = iter(results)
+  ordered = [None if isinstance(c, Exception) else next(merged)
+             for c in captures]
+  failed = _save(ordered, output_names(paths), load_seconds, log)
+  log.info(f"done: {len(paths) - failed} of {len(paths)} input(s) "
+           f"completed")
+  return 0 if failed == 0 else 1
+
+
+def _complete(model, captures, kwargs, log) -> list:
+  if not captures:
+    return []
+  from tqdm import tqdm
+
+  with tqdm(total=len(captures), unit="view", file=sys.stderr,
+            disable=log.quiet or len(captures) < 2) as bar:
+    return model.complete_many(captures, batch_size=_BATCH_SIZE.value,
+                               return_errors=True, progress=bar.update,
+                               **kwargs)
+
+
+def main(argv: list[str]) -> int:
+  """Runs the command (absl main); returns the exit status."""
+  command.quiet_libraries()
+  return complete_files(argv[1:])
+
+
+def run(argv: list[str]) -> None:
+  """Entry point used by `jaxsc.cli.main`."""
+  command.run(main, argv, FLAGS, __doc__, VECTOR_FLAGS)
+
+
+if __name__ == "__main__":
+  run([PROGRAM] + sys.argv[1:])

@@ -1,0 +1,284 @@
+"""A capture's camera: intrinsics, pose or gravity, and sidecar JSON files.
+
+Intrinsics come as 4 numbers `fx fy cx cy`, 9 numbers (a row-major 3x3 K),
+or a file: JSON (`{"fx", "fy", "cx", "cy"[, "width", "height"]}` or
+`{"K": [[...]]}`, also nested under "intrinsics"), `.npy` or text with 4 or
+9 numbers. The image size is always the depth image's.
+
+A camera pose is `camera_to_world` (the camera's pose in a z-up world, as
+CONVENTIONS.md names it): 16 numbers (4x4), 12 numbers (the top 3x4 rows),
+or a file (JSON list or `{"camera_to_world": ...}`, `.npy`, text). Gravity
+is a 3-vector pointing down in camera coordinates (an IMU reading).
+
+A sidecar is `<stem>.json` beside an input file (`view_007.json` beside
+`view_007.ply`), with optional keys `intrinsics` (the JSON form above),
+`camera_to_world` (4x4 list) and `mask` (an image path, relative to the
+sidecar), for batches of captures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from jaxsc.geometry import cameras
+from jaxsc.io.errors import InputError
+
+# A rotation whose columns are orthonormal to this tolerance is rigid; the
+# slack admits poses printed with 4-5 significant digits.
+_RIGID_TOLERANCE = 1e-3
+
+
+def _numbers(values, source: str) -> np.ndarray:
+  """Floats from a sequence of numbers or numeric strings."""
+  try:
+    out = np.asarray([float(v) for v in values], np.float64)
+  except (TypeError, ValueError):
+    raise InputError(source, f"expected numbers, got {list(values)!r}"
+                     ) from None
+  if not np.isfinite(out).all():
+    raise InputError(source, "contains NaN or infinite numbers")
+  return out
+
+
+def _is_path(spec) -> bool:
+  return isinstance(spec, str | os.PathLike) or (
+    isinstance(spec, Sequence) and len(spec) == 1
+    and isinstance(spec[0], str) and not _is_number(spec[0]))
+
+
+def _is_number(text: str) -> bool:
+  try:
+    float(text)
+  except ValueError:
+    return False
+  return True
+
+
+def _load_file(path, source: str):
+  """A JSON object, or the numbers of an NPY or text file."""
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise InputError(source, f"no such file {os.fspath(path)!r}")
+  if path.suffix.lower() == ".json":
+    try:
+      return json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+      raise InputError(path, f"corrupt JSON ({err})") from None
+  if path.suffix.lower() == ".npy":
+    try:
+      return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+      raise InputError(path, f"corrupt NPY ({err})") from None
+  try:
+    return np.asarray(path.read_text().replace(",", " ").split())
+  except UnicodeDecodeError:
+    raise InputError(path, "not a text file of numbers") from None
+
+
+# ---------------------------------------------------------------- intrinsics
+
+
+def parse_intrinsics(spec, width: int, height: int,
+                     source: str = "--intrinsics") -> cameras.Intrinsics:
+  """Intrinsics from any accepted form, for an image of the given size.
+
+  Args:
+    spec: an `Intrinsics`; 4 or 9 numbers (or numeric strings); a `(3, 3)`
+      array; a mapping (the JSON form); or a file path.
+    width, height: the depth image's size in pixels.
+    source: the name of the spec in errors.
+
+  Returns:
+    The intrinsics, of size `width` x `height`.
+  """
+  if isinstance(spec, cameras.Intrinsics):
+    return _resized(spec.fx, spec.fy, spec.cx, spec.cy, width, height,
+                    source, (spec.width, spec.height))
+  if isinstance(spec, Mapping):
+    return _from_mapping(spec, width, height, source)
+  if _is_path(spec):
+    path = spec if isinstance(spec, str | os.PathLike) else spec[0]
+    loaded = _load_file(path, source)
+    if isinstance(loaded, Mapping):
+      return _from_mapping(loaded, width, height, os.fspath(path))
+    return parse_intrinsics(np.ravel(loaded), width, height, os.fspath(path))
+  values = _numbers(np.ravel(np.asarray(spec, dtype=object)), source)
+  if values.size == 4:
+    return _resized(*values, width, height, source, None)
+  if values.size == 9:
+    K = values.reshape(3, 3)  # noqa: N806 - the textbook name
+    if abs(K[0, 1]) > 1e-9 or not np.allclose(K[2], (0.0, 0.0, 1.0)):
+      raise InputError(source, "a 3x3 K must have zero skew and last row "
+                       "0 0 1")
+    return _resized(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height,
+                    source, None)
+  raise InputError(source, f"expected 4 numbers (fx fy cx cy), 9 (a 3x3 K) "
+                   f"or a file, got {values.size} numbers")
+
+
+def _from_mapping(spec: Mapping, width, height, source) -> cameras.Intrinsics:
+  if "intrinsics" in spec and isinstance(spec["intrinsics"], Mapping):
+    spec = spec["intrinsics"]
+  size = None
+  if "width" in spec or "height" in spec:
+    try:
+      size = (int(spec["width"]), int(spec["height"]))
+    except (KeyError, TypeError, ValueError):
+      raise InputError(source, "intrinsics need both width and height, as "
+                       "integers") from None
+  if "K" in spec:
+    K = _numbers(np.ravel(spec["K"]), source)  # noqa: N806
+    if K.size != 9:
+      raise InputError(source, f"K must have 9 numbers, got {K.size}")
+    K = K.reshape(3, 3)  # noqa: N806
+    values = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+  else:
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in spec]
+    if missing:
+      raise InputError(source, f"intrinsics lack {missing}; give fx, fy, "
+                       "cx, cy or K")
+    values = _numbers([spec[k] for k in ("fx", "fy", "cx", "cy")], source)
+  return _resized(*values, width, height, source, size)
+
+
+def _resized(fx, fy, cx, cy, width, height, source, size
+             ) -> cameras.Intrinsics:
+  if size is not None and tuple(size) != (width, height):
+    raise InputError(source, f"intrinsics are for a {size[0]}x{size[1]} "
+                     f"image but the depth image is {width}x{height}")
+  if not (fx > 0 and fy > 0):
+    raise InputError(source, f"focal lengths must be > 0, got fx={fx}, "
+                     f"fy={fy}")
+  return cameras.Intrinsics(fx=float(fx), fy=float(fy), cx=float(cx),
+                            cy=float(cy), width=int(width),
+                            height=int(height))
+
+
+# ---------------------------------------------------------------- poses
+
+
+def parse_pose(spec, source: str = "--extrinsic") -> np.ndarray:
+  """A rigid `camera_to_world` from any accepted form.
+
+  Args:
+    spec: 16 or 12 numbers (or numeric strings), a `(4, 4)` or `(3, 4)`
+      array, a file path, or a mapping with "camera_to_world".
+    source: the name of the spec in errors.
+
+  Returns:
+    `(4, 4)` float64 rigid transform; its translation in the input's units.
+  """
+  if isinstance(spec, Mapping):
+    if "camera_to_world" not in spec:
+      raise InputError(source, "JSON has no 'camera_to_world' key")
+    return parse_pose(spec["camera_to_world"], source)
+  if _is_path(spec):
+    path = spec if isinstance(spec, str | os.PathLike) else spec[0]
+    return parse_pose(_load_file(path, source), os.fspath(path))
+  values = _numbers(np.ravel(np.asarray(spec, dtype=object)), source)
+  if values.size not in (12, 16):
+    raise InputError(source, f"expected 16 numbers (4x4), 12 (3x4) or a "
+                     f"file, got {values.size} numbers")
+  pose = np.eye(4)
+  pose[:values.size // 4] = values.reshape(-1, 4)
+  check_rigid(pose, source)
+  return pose
+
+
+def check_rigid(pose: np.ndarray, source: str) -> None:
+  """Raises InputError unless `pose` is a proper rigid `(4, 4)` transform."""
+  pose = np.asarray(pose, np.float64)
+  if pose.shape != (4, 4) or not np.isfinite(pose).all():
+    raise InputError(source, f"a pose must be a finite 4x4 matrix, got "
+                     f"shape {pose.shape}")
+  rot = pose[:3, :3]
+  if (np.abs(rot.T @ rot - np.eye(3)).max() > _RIGID_TOLERANCE
+      or np.linalg.det(rot) < 0 or not np.allclose(pose[3], (0, 0, 0, 1))):
+    raise InputError(source, "the pose is not rigid: its rotation must be "
+                     "orthonormal with det +1 and its last row 0 0 0 1")
+
+
+def parse_gravity(spec, source: str = "--gravity") -> np.ndarray:
+  """A down-pointing gravity 3-vector in camera coordinates.
+
+  Args:
+    spec: 3 numbers or numeric strings.
+    source: the name of the spec in errors.
+
+  Returns:
+    `(3,)` float64 unit vector.
+  """
+  values = _numbers(np.ravel(np.asarray(spec, dtype=object)), source)
+  if values.size != 3:
+    raise InputError(source, f"expected 3 numbers (gravity in camera "
+                     f"coordinates), got {values.size}")
+  norm = np.linalg.norm(values)
+  if norm < 1e-9:
+    raise InputError(source, "gravity has zero length")
+  return values / norm
+
+
+# ---------------------------------------------------------------- sidecars
+
+
+@dataclasses.dataclass(frozen=True)
+class Sidecar:
+  """What a `<stem>.json` beside an input says about its capture.
+
+  Attributes:
+    path: the JSON file.
+    intrinsics: the intrinsics mapping, or None.
+    camera_to_world: `(4, 4)` rigid pose, or None.
+    mask: path of a mask image, or None.
+  """
+
+  path: pathlib.Path
+  intrinsics: Mapping | None = None
+  camera_to_world: np.ndarray | None = None
+  mask: pathlib.Path | None = None
+
+
+def sidecar_path(input_path: str | os.PathLike) -> pathlib.Path:
+  """`<stem>.json` beside an input."""
+  path = pathlib.Path(input_path)
+  return path.with_name(path.stem + ".json")
+
+
+def read_sidecar(input_path: str | os.PathLike) -> Sidecar | None:
+  """The sidecar of an input, or None if it has none.
+
+  Args:
+    input_path: the input file.
+
+  Returns:
+    The parsed sidecar.
+
+  Raises:
+    InputError: naming the sidecar, if it is corrupt.
+  """
+  path = sidecar_path(input_path)
+  if not path.is_file():
+    return None
+  data = _load_file(path, os.fspath(path))
+  if not isinstance(data, Mapping):
+    raise InputError(path, "a sidecar must be a JSON object")
+  intrinsics = data.get("intrinsics")
+  if intrinsics is not None and not isinstance(intrinsics, Mapping):
+    raise InputError(path, "'intrinsics' must be an object with fx, fy, "
+                     "cx, cy, width, height")
+  pose = data.get("camera_to_world")
+  if pose is not None:
+    pose = parse_pose(pose, os.fspath(path))
+  mask = data.get("mask")
+  if mask is not None:
+    if not isinstance(mask, str):
+      raise InputError(path, "'mask' must be a path string")
+    mask = path.parent / mask
+  return Sidecar(path=path, intrinsics=intrinsics, camera_to_world=pose,
+                 mask=mask)

@@ -1,0 +1,128 @@
+"""Depth images and masks: 16-bit PNG in millimetres, NPY, mask images.
+
+A depth image holds z-depth per pixel (CONVENTIONS.md), 0 = no
+measurement. A 16-bit PNG holds integer millimetres (the format of Kinect,
+RealSense and most datasets); an NPY holds float depth in the caller's
+units, or uint16 millimetres. An NPY of shape `(h, w)` is a depth image, one
+of shape `(n, 3)` a point cloud (`capture.py`). A mask is an image of the
+depth image's size whose non-zero pixels belong to the object.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import numpy as np
+
+from jaxsc.io.errors import InputError
+
+MILLIMETRES_PER_METRE = 1000.0
+IMAGE_SUFFIXES = (".png",)
+MASK_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".npy")
+
+# PIL modes of single-channel 16-bit (or wider integer) images.
+_DEEP_MODES = ("I;16", "I;16L", "I;16B", "I;16N", "I")
+
+
+def _open_image(path: pathlib.Path):
+  from PIL import Image, UnidentifiedImageError
+
+  if not path.is_file():
+    raise InputError(path, "no such file")
+  try:
+    image = Image.open(path)
+    image.load()
+  except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+    raise InputError(path, f"corrupt or unreadable image ({err})") from None
+  return image
+
+
+def read_depth_png(path: str | os.PathLike) -> np.ndarray:
+  """A 16-bit PNG of millimetres as metres.
+
+  Args:
+    path: the PNG file.
+
+  Returns:
+    `(h, w)` float32 z-depth in metres, 0 = no measurement.
+
+  Raises:
+    InputError: if the file is missing or corrupt, or not a 16-bit
+      single-channel image.
+  """
+  path = pathlib.Path(path)
+  image = _open_image(path)
+  if image.mode not in _DEEP_MODES:
+    raise InputError(path, f"a depth PNG must be 16-bit single-channel "
+                     f"millimetres, got PIL mode {image.mode!r} (8-bit or "
+                     f"colour images cannot hold depth)")
+  depth = np.asarray(image).astype(np.float64)
+  if depth.ndim != 2:
+    raise InputError(path, f"a depth image must be 2-D, got shape "
+                     f"{depth.shape}")
+  if depth.min() < 0 or depth.max() > np.iinfo(np.uint16).max:
+    raise InputError(path, "depth values outside the 16-bit range")
+  return (depth / MILLIMETRES_PER_METRE).astype(np.float32)
+
+
+def depth_from_array(array: np.ndarray, unit_scale: float, source
+                     ) -> np.ndarray:
+  """A depth array as metres: floats in the caller's units, uint16 in mm.
+
+  Args:
+    array: `(h, w)` depth.
+    unit_scale: metres per unit of float depth (1 for metres).
+    source: the input's name for errors.
+
+  Returns:
+    `(h, w)` float32 metres; non-finite or negative values become 0 (no
+    measurement).
+  """
+  array = np.asarray(array)
+  if array.ndim != 2:
+    raise InputError(source, f"a depth image must be (h, w), got shape "
+                     f"{array.shape}")
+  if array.dtype == np.uint16:
+    depth = array / MILLIMETRES_PER_METRE
+  elif array.dtype.kind == "f":
+    depth = array.astype(np.float64) * unit_scale
+  else:
+    raise InputError(source, f"depth arrays must be float (in the --units) "
+                     f"or uint16 millimetres, got dtype {array.dtype}")
+  depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
+  return depth.astype(np.float32)
+
+
+def read_mask(path: str | os.PathLike, shape: tuple[int, int]) -> np.ndarray:
+  """A mask image (or NPY) as booleans, checked against the depth's size.
+
+  Args:
+    path: image or `.npy` file; non-zero pixels are the object.
+    shape: `(h, w)` of the depth image.
+
+  Returns:
+    `(h, w)` bool.
+
+  Raises:
+    InputError: if the file is missing or corrupt or its size differs.
+  """
+  path = pathlib.Path(path)
+  if path.suffix.lower() not in MASK_SUFFIXES:
+    raise InputError(path, f"unknown mask format {path.suffix!r}; expected "
+                     f"one of {MASK_SUFFIXES}")
+  if path.suffix.lower() == ".npy":
+    from jaxsc.io import clouds
+
+    mask = clouds.read_array(path)[0]
+  else:
+    image = _open_image(path)
+    mask = np.asarray(image.convert("L") if image.mode in ("RGB", "RGBA", "P")
+                      else image)
+  if mask.ndim != 2:
+    raise InputError(path, f"a mask must be a single-channel image, got "
+                     f"shape {mask.shape}")
+  if mask.shape != tuple(shape):
+    raise InputError(path, f"mask is {mask.shape[1]}x{mask.shape[0]} but the "
+                     f"depth image is {shape[1]}x{shape[0]} (width x height)")
+  return mask != 0

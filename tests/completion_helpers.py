@@ -1,0 +1,88 @@
+"""Inputs shared by the completion tests and `benchmarks/bm_complete.py`.
+
+Models are written with random weights drawn in numpy over the shapes of
+`nnx.eval_shape(make_model)`: building a model eagerly initialises every
+layer op by op, which costs tens of seconds on a busy CPU, while the
+abstract shapes cost none. Import with the folder on `sys.path`, as the
+benchmarks import `common`.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+TINY_SIZES = dict(hidden_dim=8, feature_dim=8, num_blocks=1,
+                  unet_channels=(8, 16), unet_groups=4)
+
+
+def tiny_config(num_classes: int = 3) -> dict:
+  """A ConvONet grid config small enough to compile in seconds."""
+  return dict(arch="conv_onet_grid", num_classes=num_classes, padding=1.5,
+              grid_resolution=8, decoder="mugs", sizes=dict(TINY_SIZES))
+
+
+def _leaf(path: tuple, shape, dtype, rng: np.random.Generator) -> np.ndarray:
+  """A plausible initial value for a parameter, judged by its name."""
+  name = str(path[-1])
+  if np.issubdtype(dtype, np.integer):
+    return np.zeros(shape, dtype)
+  if name in ("var", "variance"):
+    return np.ones(shape, dtype)
+  if name == "mean":
+    return np.zeros(shape, dtype)
+  if name == "scale":
+    return (1.0 + 0.1 * rng.normal(size=shape)).astype(dtype)
+  if name == "bias" or len(shape) < 2:
+    return (0.1 * rng.normal(size=shape)).astype(dtype)
+  fan_in = int(np.prod(shape[:-1]))
+  return (rng.normal(size=shape) / np.sqrt(fan_in)).astype(dtype)
+
+
+def write_random_model(path, config: dict, *, seed: int = 0,
+                       metadata: dict | None = None) -> pathlib.Path:
+  """Writes a params_io model file with random weights (and its JSON).
+
+  Args:
+    path: the `.npz` to write.
+    config: a model config for `factory.make_model`.
+    seed: seeds the weights.
+    metadata: written to `<stem>.json` beside it if given.
+
+  Returns:
+    The path.
+  """
+  import jax
+  from flax import nnx
+
+  from jaxsc.models import factory, params_io
+
+  path = pathlib.Path(path)
+  abstract = nnx.eval_shape(lambda: factory.make_model(config,
+                                                       rngs=nnx.Rngs(0)))
+  state = nnx.state(abstract)
+  rng = np.random.default_rng(seed)
+  pure = jax.tree_util.tree_map_with_path(
+    lambda p, s: _leaf(tuple(getattr(k, "key", getattr(k, "idx", k))
+                             for k in p), s.shape, s.dtype, rng),
+    nnx.to_pure_dict(state))
+  nnx.replace_by_pure_dict(state, pure)
+  params_io.save_params(path, config, state)
+  if metadata is not None:
+    path.with_suffix(".json").write_text(json.dumps(metadata))
+  return path
+
+
+def mug_view(handle_azimuth: float = np.pi, *, elevation: float = 0.6,
+             distance: float = 0.6, roll: float = 0.0, seed: int = 1,
+             with_table: bool = False):
+  """A rendered view of a procedural mug (default: handle hidden)."""
+  from jaxsc.data import views
+  from jaxsc.shapes import mugs
+
+  shape = mugs.make_mug(seed)
+  return shape, views.synthesize_view_at(
+    shape, handle_azimuth, elevation, distance, roll=roll,
+    with_table=with_table)
