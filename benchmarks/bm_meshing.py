@@ -1,29 +1,43 @@
 """Benchmarks of field evaluation on grids and of marching cubes.
 
-  python benchmarks/bm_meshing.py [--json FILE]
+  python benchmarks/bm_meshing.py [--json FILE] [--model PATH]
+      [--resolution 128] [--batch_sizes 1,4,16] [--noanalytic]
 
-Records the steady-state time of a dense 128^3 evaluation and of the
-multiresolution one (32^3 -> 128^3), compile time apart, the fraction of
+Analytic records: the steady-state time of a dense 128^3 evaluation and of
+the multiresolution one (32^3 -> 128^3), compile time apart, the fraction of
 grid points the latter evaluates, marching cubes on the 128^3 grid, and the
 peak RSS growth of a dense 256^3 evaluation, measured in a fresh child
-process with `resource.getrusage`.
+process with `resource.getrusage`. Their field is a parameter:
+`run(make_field=...)` takes a module-level zero-argument factory returning a
+jitted `(c, 3) -> (c,)` logit function; the child process imports the same
+factory by its module and name.
 
-The field is a parameter: `run(make_field=...)` takes a module-level
-zero-argument factory returning a jitted `(c, 3) -> (c,)` logit function;
-the child process imports the same factory by its module and name. The
-default is an analytic sphere, to be swapped for a trained model.
+Model records, end to end for net-frame clouds of a procedural mug (as
+`jaxsc evaluate` and `Model.complete` after preprocessing run them): encode,
+the rule's reference statistic, both fields on the grid, marching cubes and
+the component filter, uncertain region included (`Model.region_grids`,
+`api.region_meshes`). `dense128_s` and `multires128_s` complete one shape;
+`complete_shapes_per_s_b{1,4,16}` are shapes per second through the batched
+path (multiresolution). The model is `--model`, else `$JAXSC_BENCH_MODEL`,
+else the committed trinary model, else the paper's trinary architecture
+with random weights (speed hardly depends on the weights); each record's
+config names the one used.
 """
 
 from __future__ import annotations
 
+import argparse
+import functools
 import importlib
 import json
 import os
 import resource
 import subprocess
 import sys
+import tempfile
 
 sys.path.insert(0, os.path.dirname(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
 import common  # noqa: E402
 import jax  # noqa: E402
@@ -33,6 +47,8 @@ import numpy as np  # noqa: E402
 from jaxsc.meshing import grid, marching, multiresolution  # noqa: E402
 
 _PEAK_FLAG = "--peak-rss-child"
+MODEL_ENV = "JAXSC_BENCH_MODEL"
+BATCH_SIZES = (1, 4, 16)
 
 
 def make_analytic_field():
@@ -87,7 +103,25 @@ def _child_main(name: str, resolution: str, chunk_size: str) -> None:
 
 def run(make_field=make_analytic_field, *, resolution: int = 128,
         base_resolution: int = 32, peak_resolution: int = 256,
-        chunk_size: int = 65536) -> list[dict]:
+        chunk_size: int = 65536, analytic: bool = True,
+        model: str | None = None, model_resolution: int = 128,
+        batch_sizes=BATCH_SIZES) -> list[dict]:
+  """The analytic records, then the model records (module docstring)."""
+  records = []
+  if analytic:
+    records += run_analytic(make_field, resolution=resolution,
+                            base_resolution=base_resolution,
+                            peak_resolution=peak_resolution,
+                            chunk_size=chunk_size)
+  if batch_sizes:
+    records += run_model(model, resolution=model_resolution,
+                         batch_sizes=batch_sizes)
+  return records
+
+
+def run_analytic(make_field=make_analytic_field, *, resolution: int = 128,
+                 base_resolution: int = 32, peak_resolution: int = 256,
+                 chunk_size: int = 65536) -> list[dict]:
   """Times dense and multiresolution evaluation and marching cubes."""
   fn = make_field()
   config = {"resolution": resolution, "chunk_size": chunk_size,
@@ -123,8 +157,114 @@ def run(make_field=make_analytic_field, *, resolution: int = 128,
   ]
 
 
+def bench_model(folder: str, path: str | None = None):
+  """The model to time and how the records name it (module docstring)."""
+  from jaxsc import api
+
+  path = path or os.environ.get(MODEL_ENV)
+  if path:
+    return api.load_model(path), f"{path} ({MODEL_ENV} or --model)"
+  if (api.ASSET_DIR / "trinary.npz").is_file():
+    return api.load_model("trinary"), "committed trinary"
+  import completion_helpers
+
+  target = os.path.join(folder, "paper_trinary.npz")
+  config = dict(arch="conv_onet_grid", num_classes=3, padding=1.5,
+                grid_resolution=32, decoder="mugs")
+  completion_helpers.write_random_model(target, config,
+                                        metadata={"num_points": 3000})
+  return (api.load_model(target),
+          "conv_onet_grid trinary, paper sizes, random weights")
+
+
+def net_clouds(model, count: int):
+  """`count` noisy views of a mug in the net frame, as the evaluation has.
+
+  Algorithm 1's noise, the gravity-aligned frame, resampling to the
+  model's input size and the input-bbox normalisation, one azimuth each.
+  """
+  import completion_helpers
+
+  from jaxsc.data import augment, pipeline
+  from jaxsc.geometry import cameras, frames
+  from jaxsc.types import PointCloud
+
+  rng = np.random.default_rng(0)
+  points, masks = [], []
+  for azimuth in np.linspace(np.pi / 2, 3 * np.pi / 2, count):
+    _, view = completion_helpers.mug_view(float(azimuth))
+    noisy = augment.augment(view.points_cam, view.normals_cam, rng)
+    gravity = cameras.apply_transform(
+      frames.camera_to_gravity_from_extrinsic(view.camera_to_world), noisy)
+    cloud, mask = pipeline.resample(gravity, model.num_points, rng)
+    center, scale = frames.net_normalisation(cloud, mask)
+    points.append(frames.to_net(cloud, center, scale).astype(np.float32))
+    masks.append(mask)
+  return PointCloud(points=np.stack(points), mask=np.stack(masks))
+
+
+def complete_shapes(model, cloud, settings) -> list:
+  """Both meshes of every cloud of a batch, through the batched path."""
+  from jaxsc import api
+
+  grids = model.region_grids(cloud, settings)
+  return [api.region_meshes(grids.occupied[i], grids.uncertain[i],
+                            grids.fields, settings, padding=model.padding)
+          for i in range(cloud.points.shape[0])]
+
+
+def run_model(path: str | None = None, *, resolution: int = 128,
+              batch_sizes=BATCH_SIZES) -> list[dict]:
+  """Times shape completion end to end with a real model."""
+  with tempfile.TemporaryDirectory() as folder:
+    model, weights = bench_model(folder, path)
+    clouds = net_clouds(model, max(batch_sizes))
+    config = {"resolution": resolution, "method": model.default_method,
+              "model": weights, "num_points": model.num_points,
+              "stages": "encode, reference, occupied + uncertain grids, "
+                        "marching cubes, components"}
+    records = []
+    for multires in (False, True):
+      settings = model.settings(resolution=resolution, multires=multires)
+      seconds, _ = common.time_call(
+        lambda s=settings: complete_shapes(
+          model, jax.tree.map(lambda x: x[:1], clouds), s),
+        warmup=1, iters=3)
+      kind = "multires" if multires else "dense"
+      records.append(common.record(
+        f"{kind}{resolution}_s", seconds, "s", True,
+        dict(config, multires=multires, batch_size=1)))
+    settings = model.settings(resolution=resolution, multires=True)
+    for b in batch_sizes:
+      batch = jax.tree.map(lambda x, b=b: x[:b], clouds)
+      seconds, _ = common.time_call(
+        lambda batch=batch: complete_shapes(model, batch, settings),
+        warmup=1, iters=1)
+      records.append(common.record(
+        f"complete_shapes_per_s_b{b}", b / seconds, "shapes/s", False,
+        dict(config, multires=True, batch_size=b)))
+  return records
+
+
+def _parse_model_flags() -> dict:
+  """This module's own flags; leaves the rest (--json) to `common.main`."""
+  parser = argparse.ArgumentParser(add_help=False)
+  parser.add_argument("--model", default=None)
+  parser.add_argument("--resolution", type=int, default=128)
+  parser.add_argument("--batch_sizes", default=",".join(map(str,
+                                                             BATCH_SIZES)))
+  parser.add_argument("--noanalytic", action="store_true")
+  args, rest = parser.parse_known_args()
+  sys.argv = sys.argv[:1] + rest
+  sizes = tuple(int(v) for v in args.batch_sizes.split(",") if v)
+  if any(b < 1 for b in sizes):
+    parser.error(f"--batch_sizes must be positive, got {args.batch_sizes}")
+  return dict(model=args.model, model_resolution=args.resolution,
+              batch_sizes=sizes, analytic=not args.noanalytic)
+
+
 if __name__ == "__main__":
   if len(sys.argv) == 5 and sys.argv[1] == _PEAK_FLAG:
     _child_main(*sys.argv[2:])
   else:
-    common.main(run)
+    common.main(functools.partial(run, **_parse_model_flags()))

@@ -187,6 +187,76 @@ def base_resolution(resolution: int, multires: bool) -> int:
 
 
 @dataclasses.dataclass(frozen=True)
+class EncodedViews:
+  """A batch of views encoded for one method.
+
+  Attributes:
+    fields: the method's `methods.RegionFields`.
+    state: what `fields.prepare` returned (feature fields or samples).
+    reference: `(b, 1)` per-view mean of the rule's statistic over the
+      reference grid (zeros when the rule needs none).
+    timings: seconds of each stage.
+  """
+
+  fields: methods.RegionFields
+  state: object
+  reference: np.ndarray
+  timings: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class RegionGrids:
+  """Both fields of a batch of views on the output grid.
+
+  Attributes:
+    fields: the method's `methods.RegionFields`.
+    state: what `fields.prepare` returned (feature fields or samples).
+    reference: `(b, 1)` per-view mean of the rule's statistic over the
+      reference grid (zeros when the rule needs none).
+    occupied: `(b, r, r, r)` float32 occupied field (net-frame grid).
+    uncertain: `(b, r, r, r)` float32 uncertain field.
+    timings: seconds of each stage.
+  """
+
+  fields: methods.RegionFields
+  state: object
+  reference: np.ndarray
+  occupied: np.ndarray
+  uncertain: np.ndarray
+  timings: dict
+
+
+def region_meshes(occupied: np.ndarray, uncertain: np.ndarray,
+                  fields: methods.RegionFields, settings: Settings, *,
+                  padding: float, affine=None):
+  """The occupied and the uncertain mesh of one view's grids.
+
+  Marching cubes at the fields' levels; the uncertain mesh of the binary,
+  dropout and VAE methods drops small components as the official code.
+
+  Args:
+    occupied: `(r, r, r)` occupied field of one view.
+    uncertain: `(r, r, r)` uncertain field.
+    fields: the method's fields (their levels).
+    settings: the method and the resolution.
+    padding: the grid's cube side is `1 + padding`.
+    affine: optional `(4, 4)` net frame -> output frame.
+
+  Returns:
+    `(occupied_mesh, uncertain_mesh)` trimeshes.
+  """
+  occupied_mesh = marching.extract_mesh(
+    occupied, fields.occupied_level, padding=padding, affine=affine)
+  uncertain_mesh = marching.extract_mesh(
+    uncertain, fields.uncertain_level, padding=padding, affine=affine)
+  if settings.method in methods.FILTERED_METHODS:
+    min_faces = round(_MIN_FACES_AT_128 * (settings.resolution / 128) ** 2)
+    uncertain_mesh = components.filter_components(
+      uncertain_mesh, min_faces=min_faces, min_fraction=0.5)
+  return occupied_mesh, uncertain_mesh
+
+
+@dataclasses.dataclass(frozen=True)
 class _View:
   """One capture made ready for the network."""
 
@@ -393,10 +463,31 @@ class Model:
   def _run(self, views: list[_View], settings: Settings,
            batch_size: int) -> list[CompletionResult]:
     """Encodes, evaluates and meshes one batch of prepared views."""
-    fields = self.fields(settings)
     padded = views + [views[-1]] * (batch_size - len(views))
     cloud = PointCloud(points=np.stack([v.cloud for v in padded]),
                        mask=np.stack([v.mask for v in padded]))
+    grids = self.region_grids(cloud, settings)
+    return [self._result(view, grids.occupied[i], grids.uncertain[i],
+                         grids.fields, settings,
+                         dict(grids.timings, batch_size=len(views)))
+            for i, view in enumerate(views)]
+
+  def encode_views(self, cloud: PointCloud, settings: Settings, *,
+                   fields: methods.RegionFields | None = None
+                   ) -> EncodedViews:
+    """Encodes net-frame clouds and means the rule's statistic per view.
+
+    Args:
+      cloud: `(b, n, 3)` net-frame points with their `(b, n)` mask.
+      settings: from `Model.settings`.
+      fields: the method's fields, default `Model.fields(settings)` (pass
+        others, e.g. built with another `gradient_of`).
+
+    Returns:
+      The `EncodedViews` of the `b` clouds.
+    """
+    fields = self.fields(settings) if fields is None else fields
+    batch_size = int(cloud.points.shape[0])
     timings = {}
     clock = time.perf_counter()
     state = fields.prepare(self.params, cloud, jax.random.key(settings.seed))
@@ -405,6 +496,26 @@ class Model:
     clock = time.perf_counter()
     reference = self._reference(fields, state, batch_size)
     timings["reference"] = time.perf_counter() - clock
+    return EncodedViews(fields, state, reference, timings)
+
+  def region_grids(self, cloud: PointCloud, settings: Settings
+                   ) -> RegionGrids:
+    """Encodes net-frame clouds and evaluates both fields on the grid.
+
+    The path of `complete_many` after its preprocessing, for callers that
+    hold net-frame clouds already (evaluation on a dataset, benchmarks).
+
+    Args:
+      cloud: `(b, n, 3)` net-frame points with their `(b, n)` mask.
+      settings: from `Model.settings`.
+
+    Returns:
+      The `RegionGrids` of the `b` clouds.
+    """
+    encoded = self.encode_views(cloud, settings)
+    fields, state, reference = encoded.fields, encoded.state, encoded.reference
+    batch_size = int(cloud.points.shape[0])
+    timings = dict(encoded.timings)
     clock = time.perf_counter()
     occupied = self._evaluate(
       lambda p: fields.occupied(self.params, state, p),
@@ -415,9 +526,8 @@ class Model:
       lambda p: fields.uncertain(self.params, state, p, reference),
       fields.uncertain_level, settings, batch_size)
     timings["uncertain_grid"] = time.perf_counter() - clock
-    return [self._result(view, occupied[i], uncertain[i], fields, settings,
-                         dict(timings, batch_size=len(views)))
-            for i, view in enumerate(views)]
+    return RegionGrids(fields, state, reference, occupied, uncertain,
+                       timings)
 
   def _reference(self, fields, state, batch_size: int):
     """`(b, 1)` per-view mean of the rule's statistic on a dense grid."""
@@ -451,14 +561,9 @@ class Model:
     labels = np.where(is_occupied, 1, np.where(
       uncertain >= fields.uncertain_level, 2, 0)).astype(np.uint8)
     affine = view.net_to_output
-    occupied_mesh = marching.extract_mesh(
-      occupied, fields.occupied_level, padding=self.padding, affine=affine)
-    uncertain_mesh = marching.extract_mesh(
-      uncertain, fields.uncertain_level, padding=self.padding, affine=affine)
-    if settings.method in methods.FILTERED_METHODS:
-      min_faces = round(_MIN_FACES_AT_128 * (settings.resolution / 128) ** 2)
-      uncertain_mesh = components.filter_components(
-        uncertain_mesh, min_faces=min_faces, min_fraction=0.5)
+    occupied_mesh, uncertain_mesh = region_meshes(
+      occupied, uncertain, fields, settings, padding=self.padding,
+      affine=affine)
     centres = voxel_centres(labels, 2, self.padding)
     timings = dict(timings, prepare=view.seconds,
                    meshing=time.perf_counter() - clock)

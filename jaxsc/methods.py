@@ -21,6 +21,11 @@ grid of `reference_resolution^3` voxel centres: the official code means over
 its 128^3 grid, a finer sample of the same uniform cube. Dropout and VAE
 draw their `s` networks once per view (`prepare`), so every chunk of query
 points sees the same samples.
+
+At labelled query points (metrics, threshold sweeps) the same rules run in
+numpy on the fields' raw `outputs`: `point_regions` applies a method's rule
+at any thresholds, and `occupied_probability` gives the score the occupancy
+threshold compares with, so one pass of the network serves every pair.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsc.models.occupancy import OccupancyFunctions
 from jaxsc.types import PointCloud
@@ -108,6 +114,10 @@ class RegionFields:
       `reference`, or None when the rule needs none.
     occupied_level: `logit(tau)`.
     uncertain_level: `logit(tau_u)`.
+    outputs: `(params, state, points) ->` the model outputs the rule reads
+      (`point_regions`): trinary logits `(b, c, 3)`; gradient
+      `(logits, grad_norm)`; dropout and VAE `(mean_probs, variance)`,
+      each `(b, c)`.
   """
 
   prepare: Callable
@@ -116,6 +126,7 @@ class RegionFields:
   statistic: Callable | None
   occupied_level: float
   uncertain_level: float
+  outputs: Callable
 
 
 def region_fields(functions: OccupancyFunctions, method: str, tau: float,
@@ -138,14 +149,64 @@ def region_fields(functions: OccupancyFunctions, method: str, tau: float,
   if method not in METHODS:
     raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
   levels = (float(measures.logit(tau)), float(measures.logit(tau_u)))
-  prepare, occupied, statistic, outputs = _shared(functions, method,
-                                                  num_samples, gradient_of)
+  prepare, occupied, statistic, outputs, jitted_outputs = _shared(
+    functions, method, num_samples, gradient_of)
   rule = {"trinary": _trinary_uncertain, "gradient": _gradient_uncertain,
           "dropout": _variance_uncertain, "vae": _variance_uncertain}[method]
   uncertain = rule(outputs, tau, tau_u, levels[1])
   return RegionFields(prepare=prepare, occupied=occupied,
                       uncertain=jax.jit(uncertain), statistic=statistic,
-                      occupied_level=levels[0], uncertain_level=levels[1])
+                      occupied_level=levels[0], uncertain_level=levels[1],
+                      outputs=jitted_outputs)
+
+
+def point_regions(method: str, outputs, tau: float, tau_u: float,
+                  reference=None) -> rules.Regions:
+  """A method's regions from its `RegionFields.outputs`, in numpy.
+
+  The same rule as the `uncertain` field, at any thresholds, without
+  another pass of the network (threshold sweeps call it many times).
+
+  Args:
+    method: one of `METHODS`.
+    outputs: the fields' `outputs` at `(b, m)` points (numpy arrays).
+    tau: occupancy threshold.
+    tau_u: uncertainty threshold.
+    reference: `(b, 1)` per-view mean of the rule's statistic (gradient
+      norm, variance); ignored by trinary; None means over the `m` points.
+
+  Returns:
+    `rules.Regions` of `(b, m)` boolean masks.
+  """
+  check_thresholds(method, tau, tau_u)
+  if method == "trinary":
+    return rules.trinary_rule(np.asarray(outputs), tau=tau, tau_u=tau_u)
+  first, second = (np.asarray(x) for x in outputs)
+  rule = rules.gradient_rule if method == "gradient" else rules.variance_rule
+  return rule(first, second, tau=tau, tau_u=tau_u, axis=-1,
+              reference=reference)
+
+
+def occupied_probability(method: str, outputs) -> np.ndarray:
+  """`(b, m)` the probability the occupancy threshold `tau` compares with.
+
+  Args:
+    method: one of `METHODS`.
+    outputs: the fields' `outputs` (numpy arrays).
+
+  Returns:
+    Trinary `p(occupied)`, gradient `sigmoid(logit)`, dropout and VAE the
+    mean probability over the passes; float64.
+  """
+  if method == "trinary":
+    logits = np.asarray(outputs, np.float64)
+    probs = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return probs[..., 1] / probs.sum(axis=-1)
+  first = np.asarray(outputs[0], np.float64)
+  if method != "gradient":
+    return first
+  # exp(-log(1 + exp(-l))): the sigmoid without overflow at large |l|.
+  return np.exp(-np.logaddexp(0.0, -first))
 
 
 @functools.lru_cache(maxsize=32)
@@ -154,8 +215,9 @@ def _shared(functions: OccupancyFunctions, method: str, num_samples: int,
   """The jitted parts that do not depend on the thresholds, built once.
 
   Returns:
-    `(prepare, occupied, statistic, outputs)`, `outputs` the unjitted
-    `(params, state, points) ->` model outputs the uncertain rule reads.
+    `(prepare, occupied, statistic, outputs, jitted outputs)`, `outputs`
+    the unjitted `(params, state, points) ->` model outputs the uncertain
+    rule reads.
   """
   if method == "trinary":
     prepare, outputs = _deterministic(functions), functions.logits
@@ -181,7 +243,8 @@ def _shared(functions: OccupancyFunctions, method: str, num_samples: int,
     def statistic(params, fields, points):
       return outputs(params, fields, points)[1]
   return (jax.jit(prepare), jax.jit(occupied),
-          None if statistic is None else jax.jit(statistic), outputs)
+          None if statistic is None else jax.jit(statistic), outputs,
+          jax.jit(outputs))
 
 
 def _deterministic(functions: OccupancyFunctions):

@@ -1,0 +1,239 @@
+r"""`jaxsc evaluate`: score models on a dataset split, as the paper's tables.
+
+  jaxsc evaluate --model=runs/trinary/model_best.npz --dataset=data/mugs \
+      --protocol=view --split=test --output=eval/
+  jaxsc evaluate --model=binary.npz --method=gradient \
+      --model=trinary.npz --method=trinary --dataset=data/mugs \
+      --max_views=100 --output=eval/
+
+Each --model (a committed name or a .npz) with its --method (given once per
+model, or left out for every model's own) fills one column: IoU, F1,
+precision, recall of the occupied and uncertain regions at the labelled
+query points, Chamfer-L1 of the occupied mesh (extracted as `jaxsc
+complete` does, at --resolution), and the grasp risks GER, GCR, GMR with
+uncertainty ignored and considered. Thresholds are each model's tuned ones
+(`jaxsc sweep --write_model`) unless --threshold/--uncertain_threshold set
+them for every column.
+
+Writes OUT/views.csv (one row per column and view; metric values are
+fractions, CD in ground-truth extents), OUT/summary.md (the table in
+percent, CD x100) and OUT/summary.json, and prints the table.
+
+Exit status: 0 on success, 1 if a model or the dataset cannot be read, 2
+for a usage error.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+from absl import app, flags
+
+from jaxsc.cli import command
+
+# This command's own flags (see `jaxsc.cli.command`).
+FLAGS = flags.FlagValues()
+
+
+def _define(kind, name, default, text, **kwargs):
+  return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
+                                          flag_values=FLAGS, **kwargs)
+
+
+_MODEL = _define("multi_string", "model", [],
+                 "model name (trinary, binary, dropout, vae) or .npz file; "
+                 "repeat for several columns")
+_METHOD = _define("multi_enum", "method", [],
+                  "method of each --model, in order (once per model, or "
+                  "never: each model's own)",
+                  enum_values=["trinary", "gradient", "dropout", "vae"])
+_DATASET = _define("string", "dataset", None, "dataset directory")
+_PROTOCOL = _define("enum", "protocol", "view",
+                    "novel views of training objects, or novel instances",
+                    enum_values=["view", "instance", "novel_view",
+                                 "novel_instance"])
+_SPLIT = _define("enum", "split", "test", "dataset split",
+                 enum_values=["train", "val", "test"])
+_OUTPUT = _define("string", "output", None, "output folder", short_name="o")
+_MAX_VIEWS = _define("integer", "max_views", None,
+                     "evaluate at most N views, evenly spread over the "
+                     "split; default all")
+_RESOLUTION = _define("integer", "resolution", 128,
+                      "mesh grid voxels per axis")
+_MULTIRES = _define("bool", "multires", True,
+                    "refine the mesh grid near surfaces only")
+_CHAMFER = _define("bool", "chamfer", True,
+                   "extract meshes and score Chamfer-L1 (--nochamfer: point "
+                   "metrics only, much faster)")
+_CHAMFER_SAMPLES = _define("integer", "chamfer_samples", 100_000,
+                           "surface samples per mesh for Chamfer-L1")
+_THRESHOLD = _define("float", "threshold", None,
+                     "tau of every column; default each model's tuned one")
+_UNCERTAIN = _define("float", "uncertain_threshold", None,
+                     "tau_u of every column; default each model's tuned one")
+_BATCH_SIZE = _define("integer", "batch_size", 4, "views per compiled call")
+_AUGMENT = _define("bool", "augment", True,
+                   "Algorithm 1's noise on the inputs, as the official "
+                   "evaluation")
+_SEED = _define("integer", "seed", 0, "seed of the inputs and sampling")
+_QUIET = _define("bool", "quiet", False, "print errors and the table only")
+
+PROGRAM = "jaxsc evaluate"
+
+
+def pairs(models: list[str], method_flags: list[str]
+          ) -> list[tuple[str, str | None]]:
+  """`(model, method or None)` per column from the repeated flags."""
+  from jaxsc import methods
+
+  if not models and not method_flags:
+    raise app.UsageError("give at least one --model (or --method, for its "
+                         "committed model)", exitcode=2)
+  if not models:
+    models = [methods.DEFAULT_MODELS[m] for m in method_flags]
+  if method_flags and len(method_flags) != len(models):
+    raise app.UsageError(f"give --method once per --model or never; got "
+                         f"{len(models)} model(s) and {len(method_flags)} "
+                         "method(s)", exitcode=2)
+  return list(zip(models, method_flags or [None] * len(models),
+                  strict=True))
+
+
+def column_names(methods_used: list[str], model_names: list[str]
+                 ) -> list[str]:
+  """One column per pair: the method, with the model where it repeats."""
+  names = []
+  for method, model in zip(methods_used, model_names, strict=True):
+    name = method if methods_used.count(method) == 1 else (
+      f"{method}:{model}")
+    while name in names:
+      name += "'"
+    names.append(name)
+  return names
+
+
+def _check_flags() -> None:
+  if _OUTPUT.value is None:
+    raise app.UsageError("give an output folder: --output=DIR", exitcode=2)
+  if _DATASET.value is None:
+    raise app.UsageError("give the dataset: --dataset=DIR", exitcode=2)
+  for flag, low in ((_MAX_VIEWS, 1), (_BATCH_SIZE, 1),
+                    (_CHAMFER_SAMPLES, 1)):
+    if flag.value is not None and flag.value < low:
+      raise app.UsageError(f"--{flag.name} must be >= {low}, got "
+                           f"{flag.value}", exitcode=2)
+
+
+def _load(pairs_, log):
+  """`(model, settings)` per column, or None after printing why not."""
+  from jaxsc import api
+  from jaxsc.io.errors import InputError
+
+  out = []
+  for name, method in pairs_:
+    try:
+      model = api.load_model(name)
+      settings = model.settings(
+        method=method, threshold=_THRESHOLD.value,
+        uncertain_threshold=_UNCERTAIN.value,
+        resolution=_RESOLUTION.value, multires=_MULTIRES.value)
+    except InputError as err:
+      log(f"error: {err}")
+      return None
+    except ValueError as err:
+      raise app.UsageError(f"--model {name}: {err}", exitcode=2) from None
+    out.append((model, settings))
+  return out
+
+
+def evaluate(argv_rest: list[str]) -> int:
+  """Runs the command; returns the exit status."""
+  if argv_rest:
+    raise app.UsageError(f"unexpected arguments {argv_rest}", exitcode=2)
+  _check_flags()
+  from tqdm import tqdm
+
+  from jaxsc import evaluation, metrics
+  from jaxsc.data.dataset import Dataset, DatasetError
+
+  def log(text):
+    print(text, file=sys.stderr)
+
+  columns_in = pairs(_MODEL.value, _METHOD.value)
+  loaded = _load(columns_in, log)
+  if loaded is None:
+    return 1
+  protocol = evaluation.protocol_name(_PROTOCOL.value)
+  try:
+    total = len(Dataset(_DATASET.value).split(protocol, _SPLIT.value))
+  except DatasetError as err:
+    log(f"error: --dataset: {err}")
+    return 1
+  views = len(evaluation.select_views(total, _MAX_VIEWS.value))
+  if not views:
+    log(f"error: --dataset {_DATASET.value}: the {protocol} {_SPLIT.value} "
+        "split holds no view")
+    return 1
+  names = column_names([s.method for _, s in loaded],
+                       [m.name for m, _ in loaded])
+  rows, means, columns = [], {}, {}
+  for name, (model, settings) in zip(names, loaded, strict=True):
+    if not _QUIET.value:
+      log(f"{name}: {model.id}, tau {settings.threshold:.3g}, tau_u "
+          f"{settings.uncertain_threshold:.3g}, {views} of {total} views")
+    with tqdm(total=views, unit="view", file=sys.stderr,
+              disable=_QUIET.value) as bar:
+      try:
+        column_rows = evaluation.evaluate_views(
+          model, _DATASET.value, protocol=protocol, split=_SPLIT.value,
+          method=settings.method, threshold=settings.threshold,
+          uncertain_threshold=settings.uncertain_threshold,
+          resolution=_RESOLUTION.value, multires=_MULTIRES.value,
+          chamfer=_CHAMFER.value, chamfer_samples=_CHAMFER_SAMPLES.value,
+          max_views=_MAX_VIEWS.value, batch_size=_BATCH_SIZE.value,
+          augment=_AUGMENT.value, seed=_SEED.value, progress=bar.update)
+      except DatasetError as err:
+        log(f"error: --dataset: {err}")
+        return 1
+    rows += [{"column": name, **row} for row in column_rows]
+    means[name] = evaluation.mean_view_metrics(column_rows)
+    columns[name] = {"model": model.id, "path": str(model.path),
+                     "method": settings.method,
+                     "threshold": settings.threshold,
+                     "uncertain_threshold": settings.uncertain_threshold,
+                     "views": len(column_rows)}
+  info = {"dataset": str(pathlib.Path(_DATASET.value).resolve()),
+          "protocol": protocol, "split": _SPLIT.value,
+          "views": f"{views} of {total}",
+          "mesh grid": f"{_RESOLUTION.value}^3"
+          + (" multiresolution" if _MULTIRES.value else " dense"),
+          "chamfer": (f"{_CHAMFER_SAMPLES.value} samples per surface"
+                      if _CHAMFER.value else "off"),
+          "inputs": ("Algorithm 1 noise" if _AUGMENT.value else "clean")
+          + f", seed {_SEED.value}"}
+  out = pathlib.Path(_OUTPUT.value)
+  metrics.write_csv(out / "views.csv", rows)
+  evaluation.write_text(out / "summary.md", evaluation.summary_markdown(
+    means, columns, info))
+  evaluation.write_text(out / "summary.json", evaluation.summary_json(
+    means, columns, info))
+  print(metrics.summary_table(means))
+  if not _QUIET.value:
+    log(f"wrote {out}/views.csv, summary.md, summary.json")
+  return 0
+
+
+def main(argv: list[str]) -> int:
+  """Runs the command (absl main); returns the exit status."""
+  command.quiet_libraries()
+  return evaluate(argv[1:])
+
+
+def run(argv: list[str]) -> None:
+  """Entry point used by `jaxsc.cli.main`."""
+  command.run(main, argv, FLAGS, __doc__)
+
+
+if __name__ == "__main__":
+  run([PROGRAM] + sys.argv[1:])

@@ -1,0 +1,228 @@
+r"""`jaxsc sweep`: tune a model's thresholds on a validation split.
+
+  jaxsc sweep --model=runs/trinary/model_best.npz --dataset=data/mugs \
+      --split=val --output=sweep/ --write_model
+
+Runs the model once over the split's views and scores the IoU of the
+occupied region at each tau and of the uncertain region at each
+(tau, tau_u), at the labelled query points, as the paper tunes both on
+validation views (its Fig. "hyper"): tau maximises the occupied IoU, then
+tau_u the uncertain IoU at that tau. For the gradient method the gradient of
+the logit (official code) and of the probability (paper) are both swept and
+the better kept.
+
+Writes OUT/sweep.csv (tau, tau_u, occupied_iou, uncertain_iou), OUT/sweep.png
+(IoU against threshold), OUT/sweep.json (the best pair), for the gradient
+method also OUT/sweep_gradient_of_{logit,prob}.csv, and prints the best
+pair. --write_model stores it in the model's sidecar `<model>.json` (keys
+threshold, uncertain_threshold, gradient_of), which `jaxsc.load_model`,
+`jaxsc complete` and `jaxsc evaluate` read.
+
+Exit status: 0 on success, 1 if the model or the dataset cannot be read, 2
+for a usage error.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import pathlib
+import sys
+
+from absl import app, flags
+
+from jaxsc.cli import command
+
+# This command's own flags (see `jaxsc.cli.command`).
+FLAGS = flags.FlagValues()
+
+
+def _define(kind, name, default, text, **kwargs):
+  return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
+                                          flag_values=FLAGS, **kwargs)
+
+
+_MODEL = _define("string", "model", None,
+                 "model .npz file (or a committed model name)")
+_METHOD = _define("enum", "method", None, "method; default the model's own",
+                  enum_values=["trinary", "gradient", "dropout", "vae"])
+_DATASET = _define("string", "dataset", None, "dataset directory")
+_PROTOCOL = _define("enum", "protocol", "view",
+                    "novel views of training objects, or novel instances",
+                    enum_values=["view", "instance", "novel_view",
+                                 "novel_instance"])
+_SPLIT = _define("enum", "split", "val", "dataset split",
+                 enum_values=["train", "val", "test"])
+_OUTPUT = _define("string", "output", None, "output folder", short_name="o")
+_MAX_VIEWS = _define("integer", "max_views", None,
+                     "sweep at most N views, evenly spread; default all")
+_MAX_QUERIES = _define("integer", "max_queries", 20_000,
+                       "labelled query points per view (a random subset); "
+                       "0 for all")
+_TAUS = _define("list", "taus", None,
+                "occupancy thresholds, comma-separated; default "
+                "0.05,0.10,...,0.95")
+_TAUS_U = _define("list", "taus_u", None,
+                  "uncertainty thresholds, comma-separated; default per "
+                  "method (trinary as --taus; gradient 0.005..0.4; dropout "
+                  "and vae 0.01..0.4)")
+_WRITE_MODEL = _define("bool", "write_model", False,
+                       "store the best pair in the model's <model>.json")
+_BATCH_SIZE = _define("integer", "batch_size", 4, "views per compiled call")
+_AUGMENT = _define("bool", "augment", True,
+                   "Algorithm 1's noise on the inputs, as at evaluation")
+_SEED = _define("integer", "seed", 0, "seed of the inputs and sampling")
+_QUIET = _define("bool", "quiet", False, "print errors and the result only")
+
+PROGRAM = "jaxsc sweep"
+
+
+def parse_thresholds(values: list[str] | None, name: str
+                     ) -> tuple[float, ...] | None:
+  """A threshold list flag as increasing probabilities."""
+  if values is None:
+    return None
+  try:
+    out = tuple(float(v) for v in values)
+  except ValueError:
+    raise app.UsageError(f"--{name}: not numbers: {values}",
+                         exitcode=2) from None
+  if not out or not all(0.0 < v < 1.0 for v in out) or any(
+      b <= a for a, b in itertools.pairwise(out)):
+    raise app.UsageError(f"--{name}: need increasing thresholds in (0, 1), "
+                         f"got {values}", exitcode=2)
+  return out
+
+
+def _check_flags() -> None:
+  for flag in (_MODEL, _DATASET, _OUTPUT):
+    if flag.value is None:
+      raise app.UsageError(f"give --{flag.name}", exitcode=2)
+  for flag, low in ((_MAX_VIEWS, 1), (_BATCH_SIZE, 1), (_MAX_QUERIES, 0)):
+    if flag.value is not None and flag.value < low:
+      raise app.UsageError(f"--{flag.name} must be >= {low}, got "
+                           f"{flag.value}", exitcode=2)
+
+
+def _percent(value: float) -> str:
+  return "-" if math.isnan(value) else f"{100 * value:.2f} %"
+
+
+def report(result) -> dict:
+  """The best pair and its IoUs, per `gradient_of` variant too."""
+  from jaxsc import evaluation
+
+  finite = evaluation.finite_or_none
+  tau, tau_u = result.best
+  out = {"method": result.method, "views": result.num_views,
+         "threshold": tau, "uncertain_threshold": finite(tau_u),
+         "occupied_iou": finite(result.occupied_iou),
+         "uncertain_iou": finite(result.uncertain_iou)}
+  if result.gradient_of is not None:
+    out["gradient_of"] = result.gradient_of
+    out["uncertain_iou_by_gradient_of"] = {
+      of: finite(evaluation.best_uncertain_iou(s))
+      for of, s in result.sweeps.items()}
+  return out
+
+
+def sweep(argv_rest: list[str]) -> int:
+  """Runs the command; returns the exit status."""
+  if argv_rest:
+    raise app.UsageError(f"unexpected arguments {argv_rest}", exitcode=2)
+  _check_flags()
+  taus = parse_thresholds(_TAUS.value, "taus")
+  taus_u = parse_thresholds(_TAUS_U.value, "taus_u")
+  from tqdm import tqdm
+
+  from jaxsc import api, evaluation
+  from jaxsc.data.dataset import Dataset, DatasetError
+  from jaxsc.io.errors import InputError
+  from jaxsc.uncertainty import thresholds
+
+  def log(text):
+    print(text, file=sys.stderr)
+
+  try:
+    model = api.load_model(_MODEL.value)
+    method = model.settings(method=_METHOD.value).method
+  except InputError as err:
+    log(f"error: {err}")
+    return 1
+  protocol = evaluation.protocol_name(_PROTOCOL.value)
+  try:
+    total = len(Dataset(_DATASET.value).split(protocol, _SPLIT.value))
+  except DatasetError as err:
+    log(f"error: --dataset: {err}")
+    return 1
+  views = len(evaluation.select_views(total, _MAX_VIEWS.value))
+  if not views:
+    log(f"error: --dataset {_DATASET.value}: the {protocol} {_SPLIT.value} "
+        "split holds no view")
+    return 1
+  passes = 2 if method == "gradient" else 1
+  if not _QUIET.value:
+    log(f"sweeping {model.id} ({method}) on {views} of {total} "
+        f"{protocol} {_SPLIT.value} views")
+  with tqdm(total=views * passes, unit="view", file=sys.stderr,
+            disable=_QUIET.value) as bar:
+    try:
+      result = evaluation.sweep_split(
+        model, _DATASET.value, method=method, taus=taus, taus_u=taus_u,
+        protocol=protocol, split=_SPLIT.value, max_views=_MAX_VIEWS.value,
+        max_queries=_MAX_QUERIES.value or None,
+        batch_size=_BATCH_SIZE.value, augment=_AUGMENT.value,
+        seed=_SEED.value, progress=bar.update)
+    except DatasetError as err:
+      log(f"error: --dataset: {err}")
+      return 1
+    except ValueError as err:
+      raise app.UsageError(str(err), exitcode=2) from None
+  out = pathlib.Path(_OUTPUT.value)
+  thresholds.write_sweep_csv(out / "sweep.csv", result.sweep)
+  thresholds.plot_sweep(out / "sweep.png", result.sweep)
+  if result.gradient_of is not None:
+    for of, variant in result.sweeps.items():
+      thresholds.write_sweep_csv(out / f"sweep_gradient_of_{of}.csv",
+                                 variant)
+  summary = report(result)
+  tuned_on = {"dataset": str(pathlib.Path(_DATASET.value).resolve()),
+              "protocol": protocol, "split": _SPLIT.value}
+  evaluation.write_text(out / "sweep.json", json.dumps(
+    {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
+  tau, tau_u = result.best
+  print(f"best: threshold {tau:.3g} (occupied IoU "
+        f"{_percent(result.occupied_iou)}), uncertain_threshold "
+        f"{tau_u:.3g} (uncertain IoU {_percent(result.uncertain_iou)})")
+  if result.gradient_of is not None:
+    by = summary["uncertain_iou_by_gradient_of"]
+    print("gradient of " + ", ".join(
+      f"{of}: uncertain IoU {_percent(math.nan if v is None else v)}"
+      for of, v in by.items()) + f" -> gradient_of {result.gradient_of}")
+  if _WRITE_MODEL.value:
+    try:
+      path = evaluation.store_thresholds(model, result, tuned_on)
+    except OSError as err:
+      log(f"error: cannot write {model.path.with_suffix('.json')} ({err})")
+      return 1
+    if not _QUIET.value:
+      log(f"stored in {path}")
+  if not _QUIET.value:
+    log(f"wrote {out}/sweep.csv, sweep.png, sweep.json")
+  return 0
+
+
+def main(argv: list[str]) -> int:
+  """Runs the command (absl main); returns the exit status."""
+  command.quiet_libraries()
+  return sweep(argv[1:])
+
+
+def run(argv: list[str]) -> None:
+  """Entry point used by `jaxsc.cli.main`."""
+  command.run(main, argv, FLAGS, __doc__)
+
+
+if __name__ == "__main__":
+  run([PROGRAM] + sys.argv[1:])

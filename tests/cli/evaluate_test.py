@@ -1,0 +1,169 @@
+"""Tests of `jaxsc evaluate` and `jaxsc sweep`, run in-process."""
+
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
+
+import completion_helpers  # noqa: E402
+
+from jaxsc.cli import evaluate, main, sweep  # noqa: E402
+from jaxsc.data import generation, queries  # noqa: E402
+from jaxsc.data.dataset import DatasetConfig  # noqa: E402
+
+_DATA = DatasetConfig(
+  num_objects=2, views_per_object=4, seed=5, hidden_fraction=1.0,
+  view_split=(0.5, 0.25, 0.25),
+  queries=queries.QueryConfig(num_uniform=3000, num_surface=0))
+FAST = ["--resolution=32", "--chamfer_samples=2000", "--batch_size=2",
+        "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+  path = str(tmp_path_factory.mktemp("data"))
+  generation.write_dataset(path, _DATA, workers=1, progress=False)
+  return path
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+  folder = tmp_path_factory.mktemp("models")
+  meta = {"num_points": 256}
+  return {
+    "trinary": completion_helpers.write_random_model(
+      folder / "tri.npz", completion_helpers.tiny_config(3), metadata=meta),
+    "binary": completion_helpers.write_random_model(
+      folder / "bin.npz", completion_helpers.tiny_config(1), seed=3,
+      metadata=meta)}
+
+
+def _run(module, *args):
+  try:
+    module.run([f"jaxsc {module.__name__.rsplit('.', 1)[-1]}",
+                *map(str, args)])
+  except SystemExit as exit_:
+    return exit_.code
+  raise AssertionError("the command did not exit")
+
+
+def _read_csv(path):
+  with open(path, newline="") as f:
+    return list(csv.DictReader(f))
+
+
+def test_evaluate_fills_one_column_per_model_and_method(root, models,
+                                                        tmp_path, capsys):
+  out = tmp_path / "eval"
+  code = _run(evaluate, f"--model={models['trinary']}", "--method=trinary",
+              f"--model={models['binary']}", "--method=gradient",
+              f"--dataset={root}", "--protocol=view", "--split=test",
+              f"--output={out}", "--max_views", 2, *FAST)
+  assert code == 0
+  rows = _read_csv(out / "views.csv")
+  assert [r["column"] for r in rows] == ["trinary"] * 2 + ["gradient"] * 2
+  assert {r["method"] for r in rows} == {"trinary", "gradient"}
+  assert all(float(r["occupied/faces"]) >= 0 for r in rows)
+  summary = json.loads((out / "summary.json").read_text())
+  assert list(summary["columns"]) == ["trinary", "gradient"]
+  column = summary["columns"]["gradient"]
+  assert column["views"] == 2 and column["threshold"] == 0.5
+  values = [float(r["considered/ger"]) for r in rows
+            if r["column"] == "gradient"]
+  assert column["metrics"]["considered/ger"] == pytest.approx(
+    np.mean(values))
+  chamfer = [float(r["occupied/chamfer_l1"]) for r in rows
+             if r["column"] == "trinary"]
+  markdown = (out / "summary.md").read_text()
+  printed = capsys.readouterr().out
+  for text in (markdown, printed):
+    assert "trinary" in text and "gradient" in text and "GCR" in text
+  if np.isfinite(chamfer).any():
+    cd = 100 * np.nanmean(chamfer)
+    assert f"{cd:.2f}" in printed
+  assert "split: test" in markdown and "32^3" in markdown
+  assert not list(out.glob(".*tmp"))
+
+
+def test_evaluate_point_metrics_only(root, models, tmp_path):
+  out = tmp_path / "points"
+  code = _run(evaluate, f"--model={models['trinary']}", f"--dataset={root}",
+              f"--output={out}", "--nochamfer", "--threshold=0.4",
+              "--uncertain_threshold=0.3", *FAST)
+  assert code == 0
+  rows = _read_csv(out / "views.csv")
+  assert len(rows) == 2 and rows[0]["occupied/chamfer_l1"] == "nan"
+  assert {r["threshold"] for r in rows} == {"0.4"}
+
+
+def test_evaluate_errors(root, models, tmp_path):
+  common = [f"--dataset={root}", f"--output={tmp_path / 'o'}", *FAST]
+  trinary = f"--model={models['trinary']}"
+  # Usage errors: unpaired methods, no output, no model, bad values.
+  assert _run(evaluate, trinary, "--method=trinary", "--method=vae",
+              *common) == 2
+  assert _run(evaluate, trinary, f"--dataset={root}") == 2
+  assert _run(evaluate, *common) == 2
+  assert _run(evaluate, trinary, "--max_views=0", *common) == 2
+  assert _run(evaluate, trinary, "--method=banana", *common) == 2
+  # Unreadable inputs: exit 1.
+  assert _run(evaluate, f"--model={tmp_path / 'none.npz'}", *common) == 1
+  assert _run(evaluate, trinary, "--method=gradient", *common) == 1
+  assert _run(evaluate, trinary, f"--dataset={tmp_path}",
+              f"--output={tmp_path / 'o'}") == 1
+  # Two objects: the novel-instance test split is empty.
+  assert _run(evaluate, trinary, "--protocol=instance", *common) == 1
+  assert not (tmp_path / "o").exists()
+
+
+def test_sweep_writes_the_curves_and_the_model(root, models, tmp_path,
+                                               capsys):
+  # The evaluate tests' model, so its compiled functions are reused; only
+  # its thresholds change.
+  model = models["binary"]
+  out = tmp_path / "sweep"
+  code = _run(sweep, f"--model={model}", f"--dataset={root}", "--split=val",
+              f"--output={out}", "--taus=0.3,0.5,0.7", "--taus_u=0.05,0.2",
+              "--max_queries=1000", "--batch_size=2", "--write_model",
+              "--quiet")
+  assert code == 0
+  rows = _read_csv(out / "sweep.csv")
+  assert len(rows) == 6
+  assert {float(r["tau"]) for r in rows} == {0.3, 0.5, 0.7}
+  assert (out / "sweep.png").stat().st_size > 1000
+  for of in ("logit", "prob"):
+    assert len(_read_csv(out / f"sweep_gradient_of_{of}.csv")) == 6
+  best = json.loads((out / "sweep.json").read_text())
+  stored = json.loads(model.with_suffix(".json").read_text())
+  assert stored["threshold"] == best["threshold"]
+  assert stored["gradient_of"] == best["gradient_of"]
+  assert stored["num_points"] == 256
+  # The stored tau maximises the occupied IoU of the CSV.
+  top = max(rows, key=lambda r: float(r["occupied_iou"]))
+  assert float(top["tau"]) == best["threshold"]
+  printed = capsys.readouterr().out
+  assert f"best: threshold {best['threshold']:.3g}" in printed
+  assert "gradient_of" in printed
+
+
+def test_sweep_errors(root, models, tmp_path):
+  common = [f"--model={models['binary']}", f"--dataset={root}",
+            f"--output={tmp_path / 's'}", "--quiet"]
+  assert _run(sweep, *common, "--taus=0.5,0.3") == 2
+  assert _run(sweep, *common, "--taus=0.5,x") == 2
+  assert _run(sweep, *common[1:]) == 2
+  assert _run(sweep, *common, "--method=trinary") == 1
+  assert not (tmp_path / "s").exists()
+
+
+def test_commands_are_dispatched(capsys):
+  for name in ("evaluate", "sweep"):
+    with pytest.raises(SystemExit) as exit_:
+      main.run(["jaxsc", name, "--help"])
+    assert exit_.value.code == 0
+    assert f"jaxsc {name}" in capsys.readouterr().out
