@@ -1,0 +1,96 @@
+"""Bilinear and trilinear sampling of channels-last feature arrays.
+
+The equivalent of PyTorch `grid_sample(..., padding_mode="zeros",
+align_corners=True)` as the official ConvONet decoder uses it, for points
+given as unit-cube coordinates `c` (`jaxsc.geometry.coords`): the continuous
+cell index along an axis is `c * (r - 1)`, so c = 0 and c = 1 hit the centres
+of the first and last cells, and a corner outside `[0, r - 1]` contributes
+zero. Grids are `(..., r, r, r, c)` in axis order (z, y, x) sampled at
+coordinates (x, y, z); planes "ab" are `(..., r, r, c)` in order (b, a)
+sampled at (a, b). Leading batch axes of features and points must match.
+
+Corners are gathered as rows of the features flattened to `(cells, c)`, so
+each corner is one contiguous load of c channels.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _corner_offsets(d: int) -> np.ndarray:
+  """`(2^d, d)` int32 offsets of the corners of a unit d-cube."""
+  return np.array(list(itertools.product((0, 1), repeat=d)), np.int32)
+
+
+def _interpolate(features: jax.Array, coords: jax.Array) -> jax.Array:
+  """Multilinear interpolation with zero padding, d = coords.shape[-1]."""
+  d = coords.shape[-1]
+  batch = features.shape[:-d - 1]
+  r, channels = features.shape[-2], features.shape[-1]
+  if coords.shape[:-2] != batch:
+    raise ValueError(f"points have batch shape {coords.shape[:-2]}, features "
+                     f"{batch}")
+  count = int(np.prod(batch, dtype=np.int64))
+  m = coords.shape[-2]
+  flat = features.reshape(count * r**d, channels)
+  coords = coords.reshape(count, m, d)
+
+  u = coords * (r - 1)
+  lower = jnp.floor(u)
+  frac = u - lower
+  offsets = jnp.asarray(_corner_offsets(d))  # (k, d), k = 2^d corners
+  corner = lower.astype(jnp.int32)[:, :, None, :] + offsets[None, None]
+  inside = jnp.all((corner >= 0) & (corner <= r - 1), axis=-1)
+  # Per-axis weight is frac at the upper corner, 1 - frac at the lower one.
+  upper = offsets[None, None].astype(bool)
+  f = frac[:, :, None, :]
+  weight = jnp.prod(jnp.where(upper, f, 1.0 - f), axis=-1)
+  weight = jnp.where(inside, weight, 0.0)
+
+  corner = jnp.clip(corner, 0, r - 1)
+  index = corner[..., d - 1]
+  for axis in range(d - 2, -1, -1):
+    index = index * r + corner[..., axis]
+  index = index + (jnp.arange(count, dtype=jnp.int32) * r**d)[:, None, None]
+  rows = flat.at[index].get(mode="promise_in_bounds")
+  out = jnp.einsum("bmk,bmkc->bmc", weight.astype(features.dtype), rows)
+  return out.reshape(*batch, m, channels)
+
+
+def sample_grid(grid: jax.Array, coords: jax.Array) -> jax.Array:
+  """Trilinear samples of a feature volume, zero outside.
+
+  Args:
+    grid: `(..., r, r, r, c)` features, axis order (z, y, x).
+    coords: `(..., m, 3)` unit-cube coordinates (x, y, z).
+
+  Returns:
+    `(..., m, c)` features at the points.
+  """
+  if grid.ndim < 4 or len(set(grid.shape[-4:-1])) != 1:
+    raise ValueError(f"grid must be (..., r, r, r, c), got {grid.shape}")
+  if coords.shape[-1] != 3:
+    raise ValueError(f"coords must be (..., m, 3), got {coords.shape}")
+  return _interpolate(grid, coords)
+
+
+def sample_plane(plane: jax.Array, coords: jax.Array) -> jax.Array:
+  """Bilinear samples of a feature plane, zero outside.
+
+  Args:
+    plane: `(..., r, r, c)` features of plane "ab", axis order (b, a).
+    coords: `(..., m, 2)` unit-square coordinates (a, b).
+
+  Returns:
+    `(..., m, c)` features at the points.
+  """
+  if plane.ndim < 3 or plane.shape[-3] != plane.shape[-2]:
+    raise ValueError(f"plane must be (..., r, r, c), got {plane.shape}")
+  if coords.shape[-1] != 2:
+    raise ValueError(f"coords must be (..., m, 2), got {coords.shape}")
+  return _interpolate(plane, coords)

@@ -1,0 +1,99 @@
+"""ConvONet's local decoder: sampled features -> ResNet MLP -> logits.
+
+Query points are `(b, m, 3)` in the net frame. Features are sampled at
+`c = p / (1 + padding) + 0.5` with zero padding and align_corners=True
+(`jaxsc.geometry.sampling`), without clamping, so features fade to zero
+within one cell outside the cube (method brief §1.4).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from jaxsc.geometry import coords, sampling
+from jaxsc.models import layers
+from jaxsc.types import FeatureField
+
+
+def sample_field(field: FeatureField, unit: jax.Array) -> jax.Array:
+  """Features of a field at unit-cube coordinates; planes are summed.
+
+  Args:
+    field: a grid `(b, r, r, r, c)` and/or planes `(b, r, r, c)`.
+    unit: `(b, m, 3)` unit-cube coordinates.
+
+  Returns:
+    `(b, m, c)` features.
+  """
+  parts = []
+  if field.grid is not None:
+    parts.append(sampling.sample_grid(field.grid, unit))
+  for plane in coords.PLANES:
+    values = getattr(field, plane)
+    if values is not None:
+      parts.append(sampling.sample_plane(
+        values, coords.plane_coordinates(unit, plane)))
+  if not parts:
+    raise ValueError("field holds no grid and no plane to sample")
+  return sum(parts[1:], parts[0])
+
+
+class LocalDecoder(nnx.Module):
+  """Occupancy logits at query points from a feature field."""
+
+  def __init__(self, *, feature_dim: int = 32, hidden_dim: int = 32,
+               num_blocks: int = 5, num_classes: int = 1,
+               padding: float = 1.5, project_features: bool = False,
+               rngs: nnx.Rngs):
+    """Builds the decoder.
+
+    Args:
+      feature_dim: channels of the field.
+      hidden_dim: MLP width.
+      num_blocks: ResNet blocks; the feature is added before each.
+      num_classes: 1 (binary logit) or 3 (free, occupied, uncertain).
+      padding: cube padding of the net frame.
+      project_features: add `Dense(feature_dim, hidden_dim)(feature)` per
+        block (the original ConvONet LocalDecoder) instead of the feature
+        itself (the mugs model; needs feature_dim == hidden_dim).
+      rngs: initialisation keys.
+    """
+    if num_classes not in (1, 3):
+      raise ValueError(f"num_classes must be 1 or 3, got {num_classes}")
+    if not project_features and feature_dim != hidden_dim:
+      raise ValueError(f"without project_features feature_dim "
+                       f"({feature_dim}) must equal hidden_dim "
+                       f"({hidden_dim})")
+    self.num_classes = num_classes
+    self.padding = padding
+    self.fc_p = layers.Dense(3, hidden_dim, rngs=rngs)
+    self.fc_c = (nnx.List([layers.Dense(feature_dim, hidden_dim, rngs=rngs)
+                           for _ in range(num_blocks)])
+                 if project_features else None)
+    self.blocks = nnx.List([
+      layers.ResnetBlockFC(hidden_dim, hidden_dim, rngs=rngs)
+      for _ in range(num_blocks)])
+    self.fc_out = layers.Dense(hidden_dim, num_classes, rngs=rngs)
+
+  def __call__(self, field: FeatureField, points: jax.Array) -> jax.Array:
+    """Logits at query points.
+
+    Args:
+      field: the encoder's features, batch b.
+      points: `(b, m, 3)` net-frame query points.
+
+    Returns:
+      `(b, m)` logits (binary) or `(b, m, 3)` (trinary).
+    """
+    if points.ndim != 3 or points.shape[-1] != 3:
+      raise ValueError(f"points must be (b, m, 3), got {points.shape}")
+    unit = coords.normalize_coordinates(points, self.padding, xnp=jnp)
+    feature = sample_field(field, unit)
+    net = self.fc_p(points)
+    for i, block in enumerate(self.blocks):
+      add = feature if self.fc_c is None else self.fc_c[i](feature)
+      net = block(net + add)
+    out = self.fc_out(jax.nn.relu(net))
+    return out[..., 0] if self.num_classes == 1 else out

@@ -1,0 +1,339 @@
+"""Layers of ConvONet: dense, conv, GroupNorm, ResNet blocks, resampling.
+
+All arrays are channels-last: points `(..., n, c)`, volumes
+`(b, r, r, r, c)`, planes `(b, r, r, c)`. Initialisation follows PyTorch
+(method brief §1.6): weights and biases ~ U(±1/sqrt(fan_in)), GroupNorm
+scale 1 and bias 0, and the kernel (not the bias) of the second layer of
+every `ResnetBlockFC` zero; the original ConvONet 2-D U-Net uses
+Xavier-normal conv weights and zero biases.
+
+Convolutions with a 3-wide kernel use Winograd F(2, 3) (`conv_same`): on
+XLA CPU (2-core Zen, jaxlib 0.10.2) a 32-channel 32^3 conv takes 42 ms
+against 87 ms for `lax.conv_general_dilated`, a 96-channel one 87 against
+261 ms, and the 2-D U-Net's training gradient is ~10% faster too.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+
+def torch_uniform(key: jax.Array, shape: tuple[int, ...],
+                  fan_in: int) -> jax.Array:
+  """PyTorch's default Linear/Conv init, U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+
+  Args:
+    key: PRNG key.
+    shape: shape of the array.
+    fan_in: inputs feeding one output.
+
+  Returns:
+    `shape` float32 array.
+  """
+  bound = 1.0 / math.sqrt(fan_in)
+  return jax.random.uniform(key, shape, jnp.float32, -bound, bound)
+
+
+def xavier_normal(key: jax.Array, shape: tuple[int, ...], fan_in: int,
+                  fan_out: int) -> jax.Array:
+  """Glorot normal, std = sqrt(2 / (fan_in + fan_out)), as torch's.
+
+  Args:
+    key: PRNG key.
+    shape: shape of the array.
+    fan_in: inputs feeding one output.
+    fan_out: outputs fed by one input.
+
+  Returns:
+    `shape` float32 array.
+  """
+  std = math.sqrt(2.0 / (fan_in + fan_out))
+  return std * jax.random.normal(key, shape, jnp.float32)
+
+
+def channelwise(vector: jax.Array, ndim: int) -> jax.Array:
+  """A `(c,)` vector shaped to broadcast over the last axis of rank `ndim`.
+
+  Explicit because jaxsc runs with `jax_numpy_rank_promotion="raise"`.
+  """
+  return vector.reshape((1,) * (ndim - 1) + (-1,))
+
+
+class Dense(nnx.Module):
+  """Affine map of the last axis, `x @ kernel + bias`."""
+
+  def __init__(self, in_features: int, out_features: int, *,
+               use_bias: bool = True, zero_init: bool = False,
+               rngs: nnx.Rngs):
+    """Builds the layer.
+
+    Args:
+      in_features: input channels.
+      out_features: output channels.
+      use_bias: whether to add a bias.
+      zero_init: start with a zero kernel (ResnetBlockFC's second layer).
+      rngs: initialisation keys.
+    """
+    shape = (in_features, out_features)
+    kernel = (jnp.zeros(shape, jnp.float32) if zero_init else
+              torch_uniform(rngs.params(), shape, in_features))
+    self.kernel = nnx.Param(kernel)
+    self.bias = (nnx.Param(torch_uniform(rngs.params(), (out_features,),
+                                         in_features))
+                 if use_bias else None)
+
+  def __call__(self, x: jax.Array) -> jax.Array:
+    """`(..., in)` -> `(..., out)`."""
+    y = x @ self.kernel[...]
+    return y if self.bias is None else y + channelwise(self.bias[...], y.ndim)
+
+
+class ResnetBlockFC(nnx.Module):
+  """Pointwise ResNet block: `fc_1(relu(fc_0(relu(x)))) + shortcut(x)`."""
+
+  def __init__(self, size_in: int, size_out: int, *, rngs: nnx.Rngs):
+    """Builds the block; the hidden width is min(size_in, size_out).
+
+    Args:
+      size_in: input channels.
+      size_out: output channels; a bias-free linear shortcut if they differ.
+      rngs: initialisation keys.
+    """
+    hidden = min(size_in, size_out)
+    self.fc_0 = Dense(size_in, hidden, rngs=rngs)
+    self.fc_1 = Dense(hidden, size_out, zero_init=True, rngs=rngs)
+    self.shortcut = (Dense(size_in, size_out, use_bias=False, rngs=rngs)
+                     if size_in != size_out else None)
+
+  def __call__(self, x: jax.Array) -> jax.Array:
+    """`(..., size_in)` -> `(..., size_out)`."""
+    h = self.fc_1(jax.nn.relu(self.fc_0(jax.nn.relu(x))))
+    return h + (x if self.shortcut is None else self.shortcut(x))
+
+
+# Winograd F(2, 3) transforms (Lavin & Gray, arXiv:1509.09308, eq. 7): two
+# outputs of a 3-tap correlation from four inputs with four products.
+_WINOGRAD_G = np.array([[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5],
+                        [0.0, 0.0, 1.0]], np.float32)
+
+
+def _winograd_input(xp: jax.Array, tiles: tuple[int, ...]) -> jax.Array:
+  """`B^T d B` of every 4-wide tile (stride 2) of a padded input.
+
+  Returns `(4,) * d + (b, *tiles, c)`, frequency axes last-spatial first.
+  """
+  v = xp
+  for k, count in enumerate(tiles):
+    axis = 2 * k + 1  # k frequency axes and the batch axis come first
+    rows = [jax.lax.slice_in_dim(v, i, i + 2 * count - 1, stride=2,
+                                 axis=axis) for i in range(4)]
+    v = jnp.stack([rows[0] - rows[2], rows[1] + rows[2], rows[2] - rows[1],
+                   rows[1] - rows[3]], axis=0)
+  return v
+
+
+def _winograd_output(m: jax.Array, d: int) -> jax.Array:
+  """`A^T m A` of every tile, interleaved back to `(b, *2 tiles, o)`."""
+  tiles = m.shape[d + 1:-1]
+  for _ in range(d):
+    m = jnp.stack([m[0] + m[1] + m[2], m[1] - m[2] - m[3]], axis=-2)
+  # Now (b, *tiles, 2_{d-1}, ..., 2_0, o): put each 2 after its tile axis.
+  order = [0]
+  for k in range(d):
+    order += [1 + k, 2 * d - k]
+  m = m.transpose(order + [2 * d + 1])
+  return m.reshape((m.shape[0],) + tuple(2 * t for t in tiles)
+                   + (m.shape[-1],))
+
+
+def _conv_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
+  """Winograd F(2^d, 3^d) convolution of even-sized inputs."""
+  d = x.ndim - 2
+  c, o = kernel.shape[-2:]
+  tiles = tuple(n // 2 for n in x.shape[1:-1])
+  xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
+  v = _winograd_input(xp, tiles).reshape(4**d, -1, c)
+  u = kernel
+  g = jnp.asarray(_WINOGRAD_G, kernel.dtype)
+  for _ in range(d):
+    u = jnp.tensordot(g, u, axes=([1], [d - 1]))
+  # u is (f_0, ..., f_{d-1}, c, o); v's frequency axes run the other way.
+  u = u.transpose(tuple(range(d - 1, -1, -1)) + (d, d + 1))
+  m = jnp.einsum("fnc,fco->fno", v, u.reshape(4**d, c, o))
+  return _winograd_output(m.reshape((4,) * d + (x.shape[0],) + tiles + (o,)),
+                          d)
+
+
+def _conv_taps(x: jax.Array, kernel: jax.Array) -> jax.Array:
+  """Convolution as one matmul over the last axis' taps plus shifted sums."""
+  d = x.ndim - 2
+  c, o = kernel.shape[-2:]
+  spatial = x.shape[1:-1]
+  xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
+  last = spatial[-1]
+  taps = jnp.concatenate([xp[..., k:k + last, :] for k in range(3)], axis=-1)
+  # (k_last, c) against (k_0, ..., k_{d-2}, o): one matmul for all taps.
+  order = (d - 1, d) + tuple(range(d - 1)) + (d + 1,)
+  w = jnp.transpose(kernel, order).reshape(3 * c, 3 ** (d - 1) * o)
+  partial = (taps @ w).reshape(taps.shape[:-1] + (3,) * (d - 1) + (o,))
+  out = 0.0
+  for shift in itertools.product(range(3), repeat=d - 1):
+    window = tuple(slice(s, s + n) for s, n in zip(shift, spatial[:-1],
+                                                   strict=True))
+    out = out + partial[(slice(None),) + window + (slice(None),) + shift]
+  return out
+
+
+def conv_same(x: jax.Array, kernel: jax.Array) -> jax.Array:
+  """Stride-1 convolution with a 3-wide kernel and zero padding 1.
+
+  Even-sized inputs (every U-Net level) use Winograd F(2, 3) per axis:
+  3.4x fewer products in 3-D than direct convolution, with float32 errors
+  ~1e-7 relative; odd sizes use one matmul over taps (`_conv_taps`). On XLA
+  CPU both run several times faster than `lax.conv_general_dilated`, in
+  the forward and the backward pass.
+
+  Args:
+    x: `(b, *spatial, c)` with d = 2 or 3 spatial axes.
+    kernel: `(3,) * d + (c, o)`, spatial axes in the order of x's.
+
+  Returns:
+    `(b, *spatial, o)`, equal to `lax.conv_general_dilated(x, kernel, 1,
+    "SAME")` (cross-correlation, as PyTorch).
+  """
+  d = x.ndim - 2
+  c, o = kernel.shape[-2:]
+  if kernel.shape != (3,) * d + (c, o) or x.shape[-1] != c:
+    raise ValueError(f"kernel {kernel.shape} does not fit x {x.shape}")
+  if all(n % 2 == 0 for n in x.shape[1:-1]):
+    return _conv_winograd(x, kernel)
+  return _conv_taps(x, kernel)
+
+
+class Conv(nnx.Module):
+  """Channels-last convolution, kernel 3 (padding 1) or 1, stride 1."""
+
+  def __init__(self, in_channels: int, out_channels: int, *, ndim: int,
+               kernel_size: int = 3, use_bias: bool = True,
+               init: str = "torch", rngs: nnx.Rngs):
+    """Builds the layer.
+
+    Args:
+      in_channels: input channels.
+      out_channels: output channels.
+      ndim: spatial dimensions, 2 or 3.
+      kernel_size: 3 or 1.
+      use_bias: whether to add a bias.
+      init: "torch" (U(±1/sqrt(fan_in)) weights and bias) or "xavier"
+        (Xavier-normal weights, zero bias, the original ConvONet U-Net).
+      rngs: initialisation keys.
+    """
+    if ndim not in (2, 3) or kernel_size not in (1, 3):
+      raise ValueError(f"ndim must be 2 or 3 and kernel_size 1 or 3, got "
+                       f"{ndim} and {kernel_size}")
+    shape = (kernel_size,) * ndim + (in_channels, out_channels)
+    taps = kernel_size ** ndim
+    fan_in, fan_out = in_channels * taps, out_channels * taps
+    key = rngs.params()
+    if init == "torch":
+      kernel = torch_uniform(key, shape, fan_in)
+      bias = torch_uniform(rngs.params(), (out_channels,), fan_in)
+    elif init == "xavier":
+      kernel = xavier_normal(key, shape, fan_in, fan_out)
+      bias = jnp.zeros((out_channels,), jnp.float32)
+    else:
+      raise ValueError(f"init must be 'torch' or 'xavier', got {init!r}")
+    self.kernel = nnx.Param(kernel)
+    self.bias = nnx.Param(bias) if use_bias else None
+
+  def __call__(self, x: jax.Array) -> jax.Array:
+    """`(b, *spatial, in)` -> `(b, *spatial, out)`."""
+    kernel = self.kernel[...]
+    if kernel.shape[0] == 1:
+      y = x @ kernel.reshape(kernel.shape[-2:])
+    else:
+      y = conv_same(x, kernel)
+    return y if self.bias is None else y + channelwise(self.bias[...], y.ndim)
+
+
+class GroupNorm(nnx.Module):
+  """GroupNorm over spatial axes and channel groups (PyTorch semantics)."""
+
+  def __init__(self, channels: int, groups: int, *, eps: float = 1e-5):
+    """Builds the layer.
+
+    Args:
+      channels: channels of the input; divisible by groups.
+      groups: channel groups.
+      eps: added to the (biased) variance.
+    """
+    if channels % groups:
+      raise ValueError(f"channels {channels} not divisible by groups "
+                       f"{groups}")
+    self.groups = groups
+    self.eps = eps
+    self.scale = nnx.Param(jnp.ones((channels,), jnp.float32))
+    self.bias = nnx.Param(jnp.zeros((channels,), jnp.float32))
+
+  def __call__(self, x: jax.Array) -> jax.Array:
+    """`(b, *spatial, c)` -> same shape."""
+    b, c = x.shape[0], x.shape[-1]
+    g = x.reshape(b, -1, self.groups, c // self.groups)
+    mean = jnp.mean(g, axis=(1, 3), keepdims=True)
+    var = jnp.mean(jnp.square(g - mean), axis=(1, 3), keepdims=True)
+    g = (g - mean) * jax.lax.rsqrt(var + self.eps)
+    y = g.reshape(x.shape)
+    return (y * channelwise(self.scale[...], y.ndim)
+            + channelwise(self.bias[...], y.ndim))
+
+
+def max_pool2(x: jax.Array) -> jax.Array:
+  """Max over 2-wide cells of every spatial axis, `(b, *2s, c)` -> `(b, *s, c)`.
+
+  Args:
+    x: `(b, *spatial, c)`, every spatial size even.
+
+  Returns:
+    `(b, *spatial // 2, c)`.
+  """
+  spatial = x.shape[1:-1]
+  if any(n % 2 for n in spatial):
+    raise ValueError(f"spatial sizes must be even, got {spatial}")
+  split = sum(((n // 2, 2) for n in spatial), ())
+  y = x.reshape((x.shape[0],) + split + (x.shape[-1],))
+  return jnp.max(y, axis=tuple(range(2, 2 * len(spatial) + 1, 2)))
+
+
+def upsample2_linear(x: jax.Array) -> jax.Array:
+  """Doubles every spatial axis by linear interpolation, align_corners=False.
+
+  PyTorch `F.interpolate(mode="trilinear"/"bilinear")` with scale 2: output
+  i samples input (i + 0.5) / 2 - 0.5, clamped at the borders, so even
+  outputs are 3/4 of their cell and 1/4 of the previous one, odd outputs
+  3/4 of theirs and 1/4 of the next.
+
+  Args:
+    x: `(b, *spatial, c)`.
+
+  Returns:
+    `(b, *2 spatial, c)`.
+  """
+  for axis in range(1, x.ndim - 1):
+    n = x.shape[axis]
+    prev = jnp.concatenate([jax.lax.slice_in_dim(x, 0, 1, axis=axis),
+                            jax.lax.slice_in_dim(x, 0, n - 1, axis=axis)],
+                           axis=axis)
+    nxt = jnp.concatenate([jax.lax.slice_in_dim(x, 1, n, axis=axis),
+                           jax.lax.slice_in_dim(x, n - 1, n, axis=axis)],
+                          axis=axis)
+    even = 0.75 * x + 0.25 * prev
+    odd = 0.75 * x + 0.25 * nxt
+    y = jnp.stack([even, odd], axis=axis + 1)
+    x = y.reshape(x.shape[:axis] + (2 * n,) + x.shape[axis + 1:])
+  return x

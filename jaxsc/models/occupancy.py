@@ -1,0 +1,204 @@
+"""Pure, jitted occupancy queries of any model that follows the protocol.
+
+The model protocol (ConvONet, the MC-dropout and VAE voxel nets):
+
+  * `encode(self, cloud: PointCloud, *, key=None) -> FeatureField`; a
+    stochastic model draws its dropout masks or latents from `key`, and
+    `key=None` means the deterministic (mean) pass;
+  * `decode(self, field: FeatureField, points) -> logits`, with points
+    `(b, m, 3)` and logits `(b, m)` (binary) or `(b, m, 3)` (trinary: free,
+    occupied, uncertain);
+  * attributes `num_classes` (1 or 3) and `padding`.
+
+`occupancy_functions(model)` splits the model once and returns jitted pure
+functions of `(params, ...)` that `nnx.merge` inside, so `jax.grad`,
+`jax.vmap` and sharding apply to them as to any JAX function. Each compiles
+once per input shape (and once more for `key=None` against a key).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from jaxsc.types import FeatureField, PointCloud
+
+_OF = ("logit", "prob")
+
+
+@dataclasses.dataclass(frozen=True)
+class OccupancyFunctions:
+  """Jitted pure queries of one model architecture.
+
+  Attributes:
+    encode: `(params, cloud, key=None) -> FeatureField`.
+    logits: `(params, field, points) -> logits`, points `(b, m, 3)`,
+      logits `(b, m)` or `(b, m, 3)`.
+    logits_and_grad: `(params, field, points, of="logit", class_index=1)
+      -> (logits, grad)`, grad `(b, m, 3)`: the exact gradient wrt the query
+      points of the occupancy logit (`of="logit"`) or probability
+      (`of="prob"`). For trinary models the scalar is class `class_index`
+      against the rest: `l_c - logsumexp(others)`, or its softmax
+      probability.
+    sample: `(params, cloud, points, keys) -> (mean, var)`: probabilities
+      of `s` stochastic passes, keys `(s,)`; mean and unbiased variance over
+      the passes, `(b, m)` or `(b, m, 3)`.
+    num_classes: 1 (binary) or 3 (trinary).
+    padding: the model's padding; its cube is `[-(1+p)/2, (1+p)/2]^3`.
+  """
+
+  encode: Callable[..., FeatureField]
+  logits: Callable[..., jax.Array]
+  logits_and_grad: Callable[..., tuple[jax.Array, jax.Array]]
+  sample: Callable[..., tuple[jax.Array, jax.Array]]
+  num_classes: int
+  padding: float
+
+
+def probabilities(logits: jax.Array, num_classes: int) -> jax.Array:
+  """Occupancy probabilities from logits.
+
+  Args:
+    logits: `(..., m)` binary or `(..., m, 3)` trinary logits.
+    num_classes: 1 or 3.
+
+  Returns:
+    `sigmoid(logits)` (binary) or the softmax over the last axis (trinary).
+  """
+  if num_classes == 1:
+    return jax.nn.sigmoid(logits)
+  return jax.nn.softmax(logits, axis=-1)
+
+
+def class_logit(logits: jax.Array, class_index: int) -> jax.Array:
+  """Binary logit of one class against the rest.
+
+  Args:
+    logits: `(..., k)` logits of k classes.
+    class_index: the class, in `[0, k)`.
+
+  Returns:
+    `(...)` `logits[..., c] - logsumexp(logits[..., others])`, whose sigmoid
+    is the softmax probability of class c.
+  """
+  k = logits.shape[-1]
+  if not 0 <= class_index < k:
+    raise ValueError(f"class_index must be in [0, {k}), got {class_index}")
+  others = [i for i in range(k) if i != class_index]
+  rest = jax.nn.logsumexp(logits[..., others], axis=-1)
+  return logits[..., class_index] - rest
+
+
+def _scalar_occupancy(logits: jax.Array, num_classes: int, of: str,
+                      class_index: int) -> jax.Array:
+  """Per-point scalar whose gradient is wanted: logit or probability."""
+  logit = logits if num_classes == 1 else class_logit(logits, class_index)
+  return logit if of == "logit" else jax.nn.sigmoid(logit)
+
+
+def map_chunks(fn: Callable[[jax.Array], Any], points: jax.Array,
+               chunk_size: int | None) -> Any:
+  """Applies a per-point function to chunks of points, one after another.
+
+  Pointwise decoders run faster on chunks of a few thousand points: their
+  activations and gathered corner features stay in cache between layers
+  instead of streaming through memory once per layer.
+
+  Args:
+    fn: `(b, c, 3) -> pytree of (b, c, ...)` arrays, independent per point.
+    points: `(b, m, 3)` query points.
+    chunk_size: points per chunk; None or m <= chunk_size calls fn once.
+      The last chunk is padded by repeating the last point.
+
+  Returns:
+    fn's outputs for all m points, `(b, m, ...)`.
+  """
+  b, m, _ = points.shape
+  if chunk_size is None or m <= chunk_size:
+    return fn(points)
+  count = -(-m // chunk_size)
+  padded = jnp.pad(points, ((0, 0), (0, count * chunk_size - m), (0, 0)),
+                   mode="edge")
+  chunks = jnp.moveaxis(padded.reshape(b, count, chunk_size, 3), 1, 0)
+  out = jax.lax.map(fn, chunks)
+  return jax.tree.map(
+    lambda y: jnp.moveaxis(y, 0, 1).reshape(
+      (b, count * chunk_size) + y.shape[3:])[:, :m], out)
+
+
+def occupancy_functions(
+  model: nnx.Module, *, chunk_size: int | None = 4096,
+) -> tuple[OccupancyFunctions, nnx.State]:
+  """Splits a model once and builds its jitted pure query functions.
+
+  Args:
+    model: any module of the protocol in this module's docstring.
+    chunk_size: query points decoded at a time (`map_chunks`); results do
+      not depend on it. None decodes all points at once.
+
+  Returns:
+    `(functions, params)`: the queries and the model state to pass to them.
+  """
+  if chunk_size is not None and chunk_size < 1:
+    raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+  for name in ("encode", "decode", "num_classes", "padding"):
+    if not hasattr(model, name):
+      raise TypeError(f"model {type(model).__name__} lacks {name!r} of the "
+                      "occupancy model protocol")
+  graphdef, params = nnx.split(model)
+  num_classes = int(model.num_classes)
+
+  def encode(params, cloud: PointCloud, key=None) -> FeatureField:
+    return nnx.merge(graphdef, params).encode(cloud, key=key)
+
+  def logits(params, field: FeatureField, points) -> jax.Array:
+    decode = nnx.merge(graphdef, params).decode
+    return map_chunks(lambda p: decode(field, p), points, chunk_size)
+
+  def logits_and_grad(params, field, points, of="logit", class_index=1):
+    if of not in _OF:
+      raise ValueError(f"of must be one of {_OF}, got {of!r}")
+    decode = nnx.merge(graphdef, params).decode
+
+    def total(points):
+      # Query points are independent, so the gradient of the sum is every
+      # point's own gradient: one backward pass for the whole set.
+      out = decode(field, points)
+      scalar = _scalar_occupancy(out, num_classes, of, class_index)
+      return jnp.sum(scalar), out
+
+    def chunk(points):
+      grad, out = jax.grad(total, has_aux=True)(points)
+      return out, grad
+
+    return map_chunks(chunk, points, chunk_size)
+
+  def sample(params, cloud: PointCloud, points, keys):
+    model = nnx.merge(graphdef, params)
+
+    def one(key):
+      field = model.encode(cloud, key=key)
+      return map_chunks(
+        lambda p: probabilities(model.decode(field, p), num_classes),
+        points, chunk_size)
+
+    probs = jax.vmap(one)(keys)
+    if probs.shape[0] < 2:
+      raise ValueError(f"keys must hold at least 2 keys, got {probs.shape[0]}")
+    return jnp.mean(probs, axis=0), jnp.var(probs, axis=0, ddof=1)
+
+  functions = OccupancyFunctions(
+    encode=jax.jit(encode),
+    logits=jax.jit(logits),
+    logits_and_grad=jax.jit(logits_and_grad,
+                            static_argnames=("of", "class_index")),
+    sample=jax.jit(sample),
+    num_classes=num_classes,
+    padding=float(model.padding),
+  )
+  return functions, params

@@ -1,0 +1,135 @@
+"""Model parameters on disk: one pickle-free `.npz` with the model config.
+
+The file holds every parameter array under its state path joined by "/"
+(e.g. `decoder/blocks/0/fc_0/kernel`), plus `__jaxsc_config__`, the model
+config (`jaxsc.models.factory`) as JSON text, and `__jaxsc_format__`. It is
+read with `allow_pickle=False`, so loading runs no code from the file.
+Training checkpoints (optimizer state, steps) belong to orbax; this format
+is for shipping and loading a trained model.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from collections.abc import Mapping
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from jaxsc.models import factory
+
+FORMAT = "jaxsc-params-1"
+_CONFIG_KEY = "__jaxsc_config__"
+_FORMAT_KEY = "__jaxsc_format__"
+
+
+def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
+  """Nested dict of arrays -> {"a/b/0/c": array}."""
+  flat = {}
+  for key, value in tree.items():
+    name = f"{prefix}{key}"
+    if isinstance(value, Mapping):
+      flat.update(_flatten(value, name + "/"))
+    else:
+      flat[name] = value
+  return flat
+
+
+def _fill(tree: Mapping, arrays: Mapping[str, np.ndarray],
+          prefix: str = "") -> dict:
+  """The nested dict `tree` with each leaf replaced by `arrays[path]`."""
+  out = {}
+  for key, value in tree.items():
+    name = f"{prefix}{key}"
+    out[key] = (_fill(value, arrays, name + "/")
+                if isinstance(value, Mapping) else arrays[name])
+  return out
+
+
+def _plain_config(model_config: Any) -> dict:
+  """A ConfigDict or mapping as a JSON-serialisable dict."""
+  config = (model_config.to_dict() if hasattr(model_config, "to_dict")
+            else dict(model_config))
+  try:
+    json.dumps(config)
+  except TypeError as err:
+    raise ValueError(f"model_config is not JSON-serialisable: {err}") from err
+  return config
+
+
+def save_params(path: str | os.PathLike, model_config: Any,
+                params: nnx.State) -> None:
+  """Writes a model's parameters and config to one `.npz` file.
+
+  Args:
+    path: file to write, by convention ending in ".npz"; written whole
+        under a temporary name, then renamed.
+    model_config: the config `make_model` built the model from.
+    params: the model's state, e.g. from `nnx.split(model)`.
+  """
+  arrays = {name: np.asarray(value)
+            for name, value in _flatten(nnx.to_pure_dict(params)).items()}
+  if _CONFIG_KEY in arrays or _FORMAT_KEY in arrays:
+    raise ValueError("params use a reserved name")
+  arrays[_CONFIG_KEY] = np.array(json.dumps(_plain_config(model_config)))
+  arrays[_FORMAT_KEY] = np.array(FORMAT)
+  tmp = f"{os.fspath(path)}.tmp.npz"
+  np.savez(tmp, **arrays)
+  os.replace(tmp, path)
+
+
+def _read(path: str | os.PathLike) -> dict[str, np.ndarray]:
+  """All arrays of a params file, refusing anything else."""
+  try:
+    with np.load(path, allow_pickle=False) as data:
+      arrays = {name: data[name] for name in data.files}
+  except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+    raise ValueError(f"{path}: not a readable jaxsc params file ({err})"
+                     ) from err
+  if arrays.get(_FORMAT_KEY, np.array("")).item() != FORMAT:
+    raise ValueError(f"{path}: not a {FORMAT} file")
+  return arrays
+
+
+def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
+  """Rebuilds a model from a file written by `save_params`.
+
+  Args:
+    path: the `.npz` file.
+
+  Returns:
+    `(model, config)`: the model with the saved parameters and its config.
+
+  Raises:
+    ValueError: naming the file, if it is missing, corrupt, or its arrays
+      do not match the model its config describes.
+  """
+  arrays = _read(path)
+  try:
+    config = json.loads(arrays.pop(_CONFIG_KEY).item())
+  except (KeyError, json.JSONDecodeError) as err:
+    raise ValueError(f"{path}: model config missing or corrupt") from err
+  arrays.pop(_FORMAT_KEY)
+  abstract = nnx.eval_shape(lambda: factory.make_model(config,
+                                                       rngs=nnx.Rngs(0)))
+  graphdef, state = nnx.split(abstract)
+  expected = _flatten(nnx.to_pure_dict(state))
+  missing = sorted(set(expected) - set(arrays))
+  extra = sorted(set(arrays) - set(expected))
+  if missing or extra:
+    raise ValueError(f"{path}: params do not match config arch "
+                     f"{config.get('arch')!r}: missing {missing[:5]}, "
+                     f"unexpected {extra[:5]}")
+  for name, spec in expected.items():
+    if arrays[name].shape != spec.shape or arrays[name].dtype != spec.dtype:
+      raise ValueError(f"{path}: {name} is {arrays[name].dtype}"
+                       f"{list(arrays[name].shape)}, the model expects "
+                       f"{spec.dtype}{list(spec.shape)}")
+  device_arrays = {name: jnp.asarray(arrays[name]) for name in expected}
+  nnx.replace_by_pure_dict(state, _fill(nnx.to_pure_dict(state),
+                                        device_arrays))
+  return nnx.merge(graphdef, state), config
