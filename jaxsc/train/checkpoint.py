@@ -1,0 +1,221 @@
+"""Checkpoints of a run: orbax `CheckpointManager`s under the workdir.
+
+  workdir/config.json        the run's config, for people and for checks
+  workdir/checkpoints/<step> the latest states, for resuming
+  workdir/best/<step>        the state of the best validation score
+
+Each step directory holds three items: `state` (the `TrainState` arrays,
+`StandardSave`), `progress` (JSON: the data iterator's state, the best
+score so far, a SHA-256 of the state's bytes) and `config` (JSON). Orbax
+writes a step to a temporary directory and renames it when complete, so a
+crash never leaves a partial checkpoint where a complete one is expected.
+
+A checkpoint is restored only if its config matches the run's in every key
+that shapes the state or the data stream (`compatibility_keys`), and only if
+the restored bytes hash to the stored digest; otherwise `CheckpointError`
+says what is wrong and nothing is overwritten.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from typing import Any
+
+import jax
+import ml_collections
+import numpy as np
+import orbax.checkpoint as ocp
+
+CHECKPOINT_DIR = "checkpoints"
+BEST_DIR = "best"
+CONFIG_FILE = "config.json"
+# Keys that must agree between a checkpoint and the run that resumes it:
+# they fix the state's shapes and the data stream the iterator state indexes.
+# Steps, logging, validation and learning-rate settings may change.
+COMPATIBILITY_KEYS = ("seed", "model", "data.source", "data.protocol",
+                      "data.num_points", "data.num_queries",
+                      "data.query_kinds", "data.augment",
+                      "data.synthetic_shapes", "train.batch_size")
+
+
+class CheckpointError(RuntimeError):
+  """A checkpoint that cannot be used: corrupt, or from another run."""
+
+
+def _lookup(tree: dict, dotted: str) -> Any:
+  for part in dotted.split("."):
+    tree = tree.get(part) if isinstance(tree, dict) else None
+  return tree
+
+
+def compatibility_keys(config: dict) -> dict[str, Any]:
+  """The values of `COMPATIBILITY_KEYS` in a config dict."""
+  return {key: _lookup(config, key) for key in COMPATIBILITY_KEYS}
+
+
+def config_dict(config: ml_collections.ConfigDict | dict) -> dict:
+  """A JSON round trip of a config: plain types, tuples as lists."""
+  if isinstance(config, ml_collections.ConfigDict):
+    return json.loads(config.to_json())
+  return json.loads(json.dumps(config))
+
+
+def _host_array(x) -> np.ndarray:
+  """One replica's bytes: params and optimizer state are replicated."""
+  if isinstance(x, jax.Array):
+    return np.asarray(x.addressable_data(0))
+  return np.asarray(x)
+
+
+def fingerprint(tree) -> str:
+  """SHA-256 over the dtype, shape and bytes of every leaf, in tree order."""
+  digest = hashlib.sha256()
+  for leaf in jax.tree.leaves(tree):
+    array = np.ascontiguousarray(_host_array(leaf))
+    digest.update(f"{array.dtype}{array.shape}".encode())
+    digest.update(array.tobytes())
+  return digest.hexdigest()
+
+
+def write_config(workdir: str, config) -> None:
+  """Writes `workdir/config.json` atomically (primary process only)."""
+  if jax.process_index() != 0:
+    return
+  os.makedirs(workdir, exist_ok=True)
+  path = os.path.join(workdir, CONFIG_FILE)
+  with open(f"{path}.tmp", "w") as f:
+    json.dump(config_dict(config), f, indent=1, sort_keys=True)
+  os.replace(f"{path}.tmp", path)
+
+
+def _manager(directory: str, keep: int, best: bool) -> ocp.CheckpointManager:
+  options = ocp.CheckpointManagerOptions(
+    max_to_keep=keep, cleanup_tmp_directories=True,
+    best_fn=(lambda m: m["selection"]) if best else None,
+    best_mode="max")
+  return ocp.CheckpointManager(os.path.abspath(directory), options=options)
+
+
+class Checkpoints:
+  """The latest and the best checkpoints of one workdir."""
+
+  def __init__(self, workdir: str, *, keep: int):
+    """Opens (and creates) `workdir/checkpoints` and `workdir/best`.
+
+    Args:
+      workdir: the run's directory.
+      keep: how many latest checkpoints to keep, >= 1.
+    """
+    self.workdir = workdir
+    self.latest = _manager(os.path.join(workdir, CHECKPOINT_DIR), keep,
+                           best=False)
+    self.best = _manager(os.path.join(workdir, BEST_DIR), 1, best=True)
+
+  def latest_step(self) -> int | None:
+    """The step of the newest complete checkpoint, None if there is none."""
+    return self.latest.latest_step()
+
+  def _save(self, manager, step: int, state, progress: dict, config,
+            metrics: dict | None = None) -> None:
+    progress = {**progress, "fingerprint": fingerprint(state)}
+    manager.save(step, args=ocp.args.Composite(
+      state=ocp.args.StandardSave(state),
+      progress=ocp.args.JsonSave(progress),
+      config=ocp.args.JsonSave(config_dict(config))),
+      metrics=metrics, force=True)
+
+  def save(self, step: int, state, progress: dict, config) -> None:
+    """Saves a resumable checkpoint (asynchronously; `close` waits).
+
+    Args:
+      step: the state's step.
+      state: a `TrainState` of finite values.
+      progress: JSON-able loop state (iterator state, best score).
+      config: the run's config.
+    """
+    self._save(self.latest, step, state, progress, config)
+
+  def save_best(self, step: int, state, progress: dict, config,
+                score: float) -> None:
+    """Saves the state with the best validation score so far.
+
+    Args:
+      score: the selection score (occupied F1, or -NLL); higher is better.
+    """
+    self._save(self.best, step, state, progress, config,
+               metrics={"selection": float(score)})
+
+  def _describe(self, manager, step: int) -> str:
+    return os.path.join(str(manager.directory), str(step))
+
+  def restore(self, abstract_state, config, *, best: bool = False
+              ) -> tuple[Any, dict]:
+    """Restores the newest (or the best) checkpoint into the run's shapes.
+
+    Args:
+      abstract_state: `jax.ShapeDtypeStruct` tree of the `TrainState`,
+        with the shardings the arrays should get.
+      config: the run's config; the checkpoint must be compatible.
+      best: restore the best-F1 checkpoint instead of the newest.
+
+    Returns:
+      `(state, progress)`.
+
+    Raises:
+      CheckpointError: no checkpoint, another run's checkpoint, or one
+        whose files are damaged.
+    """
+    manager = self.best if best else self.latest
+    step = manager.best_step() if best else manager.latest_step()
+    if step is None:
+      raise CheckpointError(f"no checkpoint in {manager.directory}")
+    where = self._describe(manager, step)
+    stored = self._read_json(manager, step, "config", where)
+    self._check_compatible(stored, config_dict(config), where)
+    try:
+      restored = manager.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract_state),
+        progress=ocp.args.JsonRestore()))
+    except Exception as e:  # noqa: BLE001 - orbax raises many kinds
+      raise CheckpointError(
+        f"checkpoint {where} is corrupt or does not fit this model "
+        f"({type(e).__name__}: {str(e)[:300]}); move it away or use another "
+        "--workdir") from e
+    state, progress = restored["state"], dict(restored["progress"])
+    if fingerprint(state) != progress.pop("fingerprint", None):
+      raise CheckpointError(
+        f"checkpoint {where} is corrupt: its arrays do not match the digest "
+        "saved with them; move it away or use another --workdir")
+    return state, progress
+
+  def _read_json(self, manager, step: int, item: str, where: str) -> dict:
+    try:
+      return manager.restore(step, args=ocp.args.Composite(
+        **{item: ocp.args.JsonRestore()}))[item]
+    except Exception as e:  # noqa: BLE001 - orbax raises many kinds
+      raise CheckpointError(f"checkpoint {where} is corrupt: its {item} "
+                            f"cannot be read ({type(e).__name__}: {e})") from e
+
+  @staticmethod
+  def _check_compatible(stored: dict, current: dict, where: str) -> None:
+    old, new = compatibility_keys(stored), compatibility_keys(current)
+    differ = [k for k in COMPATIBILITY_KEYS if old[k] != new[k]]
+    if differ:
+      detail = "; ".join(f"{k}: checkpoint {old[k]!r}, config {new[k]!r}"
+                         for k in differ)
+      raise CheckpointError(
+        f"checkpoint {where} comes from an incompatible config ({detail}). "
+        "Resume with the config it was written with, or train in another "
+        "--workdir.")
+
+  def wait(self) -> None:
+    """Blocks until every pending save is on disk."""
+    self.latest.wait_until_finished()
+    self.best.wait_until_finished()
+
+  def close(self) -> None:
+    """Waits for pending saves and releases the managers."""
+    self.latest.close()
+    self.best.close()

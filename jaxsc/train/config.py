@@ -1,0 +1,214 @@
+"""Reading and checking training configs (with `cli/`, the only reader).
+
+A config is an `ml_collections.ConfigDict` from a file of
+`experiments/configs/` whose `get_config(arg=None)` builds it on
+`default.py`. `validate` checks it against that default's keys and types
+and against the values a run can take, so a bad config fails before any
+model is built, with the key named.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+import ml_collections
+
+CONFIG_DIR = os.path.normpath(
+  os.path.join(os.path.dirname(__file__), "..", "..", "experiments",
+               "configs"))
+DATA_SOURCES = ("views", "synthetic")
+PROTOCOLS = ("novel_view", "novel_instance")
+# Sections whose keys the model factory checks itself.
+_OPEN_SECTIONS = ("model.sizes",)
+
+
+class ConfigError(ValueError):
+  """A config that no run can use."""
+
+
+def _load_module(path: str):
+  """Imports a config file by path; its folder goes on sys.path first so
+  that it can `import default`."""
+  if not os.path.isfile(path):
+    raise ConfigError(f"config file {path!r} does not exist")
+  folder = os.path.dirname(os.path.abspath(path))
+  if folder not in sys.path:
+    sys.path.insert(0, folder)
+  name = "jaxsc_config_" + os.path.splitext(os.path.basename(path))[0]
+  spec = importlib.util.spec_from_file_location(name, path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def load_config(path: str, overrides: Mapping[str, Any] | None = None
+                ) -> ml_collections.ConfigDict:
+  """Builds, locks, overrides and validates a config.
+
+  Args:
+    path: `file.py` or `file.py:arg` (the arg goes to `get_config`).
+    overrides: `{"train.batch_size": 8, ...}`; an unknown key or a value of
+      the wrong type raises.
+
+  Returns:
+    The locked config.
+
+  Raises:
+    ConfigError: on any problem, naming the key.
+  """
+  file, _, arg = path.partition(":")
+  config = _load_module(file).get_config(arg or None)
+  config.lock()
+  try:
+    config.update_from_flattened_dict(dict(overrides or {}))
+  except (KeyError, TypeError) as e:
+    raise ConfigError(f"bad override in {dict(overrides)}: {e}") from e
+  validate(config)
+  return config
+
+
+def default_config(folder: str = CONFIG_DIR) -> ml_collections.ConfigDict:
+  """The shared defaults: `get_config()` of `folder/default.py`."""
+  return _load_module(os.path.join(folder, "default.py")).get_config()
+
+
+def _leaves(config, prefix: str = "") -> dict[str, Any]:
+  """`{"a.b": value}` of a nested ConfigDict, open sections kept whole."""
+  out = {}
+  for key, value in config.items():
+    name = f"{prefix}{key}"
+    if (isinstance(value, ml_collections.ConfigDict)
+        and name not in _OPEN_SECTIONS):
+      out.update(_leaves(value, name + "."))
+    else:
+      out[name] = value
+  return out
+
+
+def _type_ok(value: Any, reference: Any) -> bool:
+  """Same type as the default, an int where a float is expected, or unset."""
+  if reference is None or value is None:
+    return True
+  if isinstance(reference, float) and isinstance(value, int):
+    return not isinstance(value, bool)
+  if isinstance(reference, ml_collections.ConfigDict):
+    return isinstance(value, ml_collections.ConfigDict | Mapping)
+  return type(value) is type(reference)
+
+
+def check_keys(config: ml_collections.ConfigDict,
+               defaults: ml_collections.ConfigDict) -> None:
+  """Every key of `config` exists in `defaults`, with the same type.
+
+  Raises:
+    ConfigError: naming unknown keys, missing keys or wrong types.
+  """
+  given, known = _leaves(config), _leaves(defaults)
+  unknown = sorted(set(given) - set(known))
+  if unknown:
+    raise ConfigError(f"unknown config keys {unknown} (misspelt? the keys "
+                      f"are those of experiments/configs/default.py)")
+  missing = sorted(set(known) - set(given))
+  if missing:
+    raise ConfigError(f"config lacks keys {missing}; build it on "
+                      "experiments/configs/default.py")
+  for name, value in given.items():
+    if not _type_ok(value, known[name]):
+      raise ConfigError(f"config.{name} = {value!r} should be a "
+                        f"{type(known[name]).__name__}")
+
+
+def _require(ok: bool, message: str) -> None:
+  if not ok:
+    raise ConfigError(message)
+
+
+def _check_values(config: ml_collections.ConfigDict) -> None:
+  """Ranges and choices of the values a run reads."""
+  t, e, d = config.train, config.eval, config.data
+  for name in ("batch_size", "num_steps", "log_every", "checkpoint_every",
+               "keep_checkpoints", "lr_reference_batch", "microbatches"):
+    _require(t[name] >= 1, f"config.train.{name} must be >= 1, got "
+             f"{t[name]}")
+  _require(t.batch_size % t.microbatches == 0, f"config.train.batch_size "
+           f"{t.batch_size} must be divisible by config.train.microbatches "
+           f"{t.microbatches}")
+  _require(t.learning_rate > 0, "config.train.learning_rate must be > 0")
+  _require(t.weight_decay >= 0, "config.train.weight_decay must be >= 0")
+  _require(0 <= t.b1 < 1 and 0 <= t.b2 < 1, "config.train.b1/b2 in [0, 1)")
+  for name in ("every", "num_views", "early_stopping_patience"):
+    _require(e[name] >= 0, f"config.eval.{name} must be >= 0")
+  _require(e.batch_size >= 1 and e.num_queries >= 1,
+           "config.eval.batch_size and num_queries must be >= 1")
+  for name in ("threshold", "uncertain_threshold"):
+    _require(0 < e[name] < 1, f"config.eval.{name} must lie in (0, 1), got "
+             f"{e[name]}")
+  _require(config.model.num_classes in (1, 3),
+           f"config.model.num_classes must be 1 or 3, got "
+           f"{config.model.num_classes}")
+  _require(config.num_devices is None or config.num_devices >= 1,
+           "config.num_devices must be >= 1 or None (all devices)")
+  _require(d.source in DATA_SOURCES, f"config.data.source must be one of "
+           f"{DATA_SOURCES}, got {d.source!r}")
+  _require(d.num_points >= 1 and d.num_queries >= 1,
+           "config.data.num_points and num_queries must be >= 1")
+  _require(d.synthetic_shapes >= 1, "config.data.synthetic_shapes >= 1")
+  _require(d.read_threads >= 1 and d.num_workers >= 0,
+           "config.data.read_threads >= 1 and num_workers >= 0")
+  _require(d.protocol in PROTOCOLS, f"config.data.protocol must be one of "
+           f"{PROTOCOLS}, got {d.protocol!r}")
+  query_kinds(config)
+  _require(t.box_jitter >= 0, "config.train.box_jitter must be >= 0")
+  if config.model.arch == "vae":
+    _require(bool(t.flow_params), "config.train.flow_params is empty; the "
+             "VAE needs its box flow: train experiments/configs/realnvp.py "
+             "and pass --config.train.flow_params=<its workdir>/"
+             "model_best.npz")
+    _require(os.path.isfile(t.flow_params), f"config.train.flow_params "
+             f"{t.flow_params!r} does not exist")
+  if d.source == "views":
+    _check_dataset(d.directory)
+
+
+def _check_dataset(directory: str) -> None:
+  """A complete dataset written by `jaxsc data` is at `directory`."""
+  _require(bool(directory), "config.data.directory is empty; set it to a "
+           "dataset written by `jaxsc data` (or use source synthetic)")
+  _require(os.path.isdir(directory), f"config.data.directory "
+           f"{directory!r} does not exist")
+  # Imported here: the dataset reader is only needed for source "views".
+  from jaxsc.data import dataset
+
+  try:
+    dataset.read_manifest(directory)
+  except dataset.DatasetError as e:
+    raise ConfigError(f"config.data.directory: {e}") from e
+
+
+def query_kinds(config) -> tuple[int, ...]:
+  """The `QueryKind`s that `config.data.query_kinds` names, e.g.
+  "uniform,surface"."""
+  from jaxsc.data.queries import QueryKind
+
+  known = {kind.name.lower(): kind for kind in QueryKind}
+  names = [n.strip() for n in config.data.query_kinds.split(",")]
+  unknown = [n for n in names if n not in known]
+  _require(not unknown, f"config.data.query_kinds: unknown {unknown}; "
+           f"allowed: {sorted(known)}")
+  return tuple(int(known[n]) for n in names)
+
+
+def validate(config: ml_collections.ConfigDict,
+             defaults: ml_collections.ConfigDict | None = None) -> None:
+  """Checks keys, types and values; raises ConfigError naming the key.
+
+  Args:
+    config: the config of a run.
+    defaults: the schema; `experiments/configs/default.py` if None.
+  """
+  check_keys(config, default_config() if defaults is None else defaults)
+  _check_values(config)

@@ -1,0 +1,83 @@
+"""What a training step carries from one step to the next, and its optimizer.
+
+The model is split once (`nnx.split(model, nnx.Param, ...)`): the graph
+definition stays on the host, the arrays live in `TrainState`, a pytree the
+jitted step takes, donates and returns, and orbax saves.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import nnx, struct
+
+
+@struct.dataclass
+class TrainState:
+  """The arrays of a run at one step.
+
+  Attributes:
+    step: `()` int32, steps taken.
+    params: trainable parameters (`nnx.Param`).
+    model_state: the model's other variables, e.g. batch-norm statistics;
+      empty for ConvONet.
+    opt_state: optax state of `params`.
+    nonfinite_step: `()` int32, the first step (counted from 1) whose loss
+      was not finite, -1 while all were; kept on device so that the host
+      reads it only when it logs or saves.
+  """
+
+  step: jax.Array
+  params: nnx.State
+  model_state: nnx.State
+  opt_state: optax.OptState
+  nonfinite_step: jax.Array
+
+
+def learning_rate(train_config) -> float:
+  """The AdamW rate: `learning_rate` at `lr_reference_batch` samples, scaled
+  linearly with the batch when `scale_lr` (the official code's rule)."""
+  rate = float(train_config.learning_rate)
+  if train_config.scale_lr:
+    rate *= train_config.batch_size / train_config.lr_reference_batch
+  return rate
+
+
+def decay_mask(params: nnx.State) -> nnx.State:
+  """True for weights of >= 2 dimensions: biases and norms get no decay."""
+  return jax.tree.map(lambda p: p.ndim >= 2, params)
+
+
+def make_optimizer(train_config) -> optax.GradientTransformation:
+  """AdamW with decoupled weight decay on >= 2-D weights only.
+
+  Args:
+    train_config: `config.train` (learning_rate, lr_reference_batch,
+      scale_lr, batch_size, weight_decay, b1, b2, eps).
+
+  Returns:
+    The optax transformation; no schedule and no clipping, as the paper's.
+  """
+  return optax.adamw(learning_rate(train_config), b1=train_config.b1,
+                     b2=train_config.b2, eps=train_config.eps,
+                     weight_decay=train_config.weight_decay, mask=decay_mask)
+
+
+def split_model(model: nnx.Module
+                ) -> tuple[nnx.GraphDef, nnx.State, nnx.State]:
+  """`(graphdef, params, other variables)` of a model."""
+  return nnx.split(model, nnx.Param, ...)
+
+
+def create_train_state(params: nnx.State, model_state: nnx.State,
+                       tx: optax.GradientTransformation) -> TrainState:
+  """The state at step 0."""
+  return TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                    model_state=model_state, opt_state=tx.init(params),
+                    nonfinite_step=jnp.full((), -1, jnp.int32))
+
+
+def num_params(params: nnx.State) -> int:
+  """Number of scalars in a parameter tree."""
+  return sum(int(x.size) for x in jax.tree.leaves(params))

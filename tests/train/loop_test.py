@@ -1,0 +1,188 @@
+"""End-to-end runs of `train_and_evaluate` on the tiny config."""
+
+import glob
+import json
+import os
+import shutil
+import tempfile
+
+import jax
+import numpy as np
+from absl.testing import absltest
+
+from jaxsc.models import occupancy, params_io
+from jaxsc.train import checkpoint, inputs, logs, loop
+from jaxsc.train import config as config_lib
+
+_TINY = os.path.join(config_lib.CONFIG_DIR, "tiny.py")
+# Runs of one config compile the same programs; the persistent cache lets a
+# resumed run reuse the first run's compilation, as a restarted job would.
+_CACHE = tempfile.TemporaryDirectory()
+jax.config.update("jax_compilation_cache_dir", _CACHE.name)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+# Few cheap steps, a checkpoint every 2, no validation: for resume tests.
+_SHORT = {"train.num_steps": 6, "train.checkpoint_every": 2,
+          "train.log_every": 1, "train.batch_size": 4, "eval.every": 0,
+          "data.num_points": 256, "data.num_queries": 256}
+
+
+class _Interrupt(Exception):
+  """Stands in for a kill between two checkpoints."""
+
+
+def _interrupting(after: int, corrupt_at: int | None = None):
+  """Wraps `inputs.train_iterator`: raise after `after` batches, or give
+  batch `corrupt_at` (1-based) NaN query points."""
+  make = inputs.train_iterator
+
+  def train_iterator(config):
+    iterator = make(config)
+    taken = 0
+
+    class Wrapped:
+      def __iter__(self):
+        return self
+
+      def __next__(self):
+        nonlocal taken
+        if taken == after:
+          raise _Interrupt()
+        taken += 1
+        batch = next(iterator)
+        if taken == corrupt_at:
+          batch = batch.replace(queries=np.full_like(batch.queries, np.nan))
+        return batch
+
+      def get_state(self):
+        return iterator.get_state()
+
+      def set_state(self, state):
+        iterator.set_state(state)
+
+    return Wrapped()
+
+  return train_iterator
+
+
+def _params(train_state):
+  return jax.tree.map(np.asarray, jax.device_get(train_state.params))
+
+
+class LoopTest(absltest.TestCase):
+
+  def _fast_compile(self):
+    """For runs of a few steps: compiling fast beats running fast."""
+    jax.config.update("jax_disable_most_optimizations", True)
+    self.addCleanup(jax.config.update, "jax_disable_most_optimizations",
+                    False)
+
+  def _workdir(self):
+    path = tempfile.mkdtemp()
+    self.addCleanup(shutil.rmtree, path)
+    return path
+
+  def _patch_iterator(self, replacement):
+    self.original_iterator = inputs.train_iterator
+    inputs.train_iterator = replacement
+    self.addCleanup(setattr, inputs, "train_iterator", self.original_iterator)
+
+  def test_tiny_config_overfits_its_shapes(self):
+    config = config_lib.load_config(_TINY)
+    workdir = self._workdir()
+    loop.train_and_evaluate(config, workdir)
+    val = [r for r in logs.read_metrics(workdir) if r["split"] == "val"]
+    self.assertGreater(max(r["iou_occupied"] for r in val), 0.9)
+    # The exported best model scores the same views on its own.
+    model, _ = params_io.load_model(os.path.join(workdir, loop.BEST_EXPORT))
+    functions, params = occupancy.occupancy_functions(model)
+    ious = []
+    for batch in inputs.eval_batches(config):
+      logits = functions.logits(params, functions.encode(params,
+                                                         batch.cloud),
+                                batch.queries)
+      pred, truth = np.asarray(logits) > 0, batch.labels == 1
+      ious += list((pred & truth).sum(-1) / (pred | truth).sum(-1))
+    self.assertGreater(np.mean(ious), 0.9)
+    self.assertNotEmpty(glob.glob(os.path.join(workdir, "tensorboard",
+                                               "events.out.tfevents.*")))
+    with open(os.path.join(workdir, checkpoint.CONFIG_FILE)) as f:
+      self.assertEqual(json.load(f)["data"]["source"], "synthetic")
+
+  def test_resumed_run_ends_like_an_uninterrupted_one(self):
+    self._fast_compile()
+    config = config_lib.load_config(_TINY, _SHORT)
+    straight = loop.train_and_evaluate(config, self._workdir())
+    workdir = self._workdir()
+    self._patch_iterator(_interrupting(after=5))
+    with self.assertRaises(_Interrupt):
+      loop.train_and_evaluate(config, workdir)
+    inputs.train_iterator = self.original_iterator
+    resumed = loop.train_and_evaluate(config, workdir)
+    jax.tree.map(np.testing.assert_array_equal, _params(resumed),
+                 _params(straight))
+    steps = [r["step"] for r in logs.read_metrics(workdir)]
+    self.assertEqual(steps, [1, 2, 3, 4, 5, 6])
+
+  def test_nonfinite_loss_stops_and_keeps_the_last_good_checkpoint(self):
+    self._fast_compile()
+    config = config_lib.load_config(_TINY, _SHORT)
+    workdir = self._workdir()
+    self._patch_iterator(_interrupting(after=-1, corrupt_at=4))
+    with self.assertRaisesRegex(loop.NonFiniteLossError, "at step 4.*step 2"):
+      loop.train_and_evaluate(config, workdir)
+    self.assertEqual(sorted(os.listdir(os.path.join(
+      workdir, checkpoint.CHECKPOINT_DIR))), ["2"])
+
+  def test_corrupt_or_foreign_checkpoint_is_refused_and_kept(self):
+    self._fast_compile()
+    config = config_lib.load_config(_TINY, {**_SHORT,
+                                            "train.num_steps": 2})
+    workdir = self._workdir()
+    loop.train_and_evaluate(config, workdir)
+    trinary = config_lib.load_config(_TINY, {**_SHORT, "train.num_steps": 4,
+                                             "model.num_classes": 3})
+    with self.assertRaisesRegex(checkpoint.CheckpointError, "incompatible"):
+      loop.train_and_evaluate(trinary, workdir)
+    root = os.path.join(workdir, checkpoint.CHECKPOINT_DIR, "2")
+    manifest = os.path.join(root, "state", "manifest.ocdbt")
+    with open(manifest, "wb") as f:
+      f.write(b"not a manifest")
+    longer = config_lib.load_config(_TINY, {**_SHORT, "train.num_steps": 4})
+    with self.assertRaisesRegex(checkpoint.CheckpointError, "corrupt"):
+      loop.train_and_evaluate(longer, workdir)
+    self.assertEqual(os.listdir(os.path.join(workdir,
+                                             checkpoint.CHECKPOINT_DIR)),
+                     ["2"])
+    with open(manifest, "rb") as f:
+      self.assertEqual(f.read(), b"not a manifest")
+
+
+class LogsTest(absltest.TestCase):
+
+  def test_resumed_logs_drop_what_followed_the_checkpoint(self):
+    workdir = tempfile.mkdtemp()
+    self.addCleanup(shutil.rmtree, workdir)
+    first = logs.MetricLogs(workdir, start_step=0, total_steps=9)
+    for step in range(1, 6):
+      first.write(step, "train", {"loss": 1.0 / step})
+    first.close()
+    resumed = logs.MetricLogs(workdir, start_step=3, total_steps=9)
+    resumed.write(4, "train", {"loss": 0.2})
+    resumed.close()
+    records = logs.read_metrics(workdir)
+    self.assertEqual([r["step"] for r in records], [1, 2, 3, 4])
+    self.assertEqual(records[-1]["loss"], 0.2)
+
+  def test_progress_line_has_rate_and_time_left(self):
+    progress = logs.Progress(start_step=0, total_steps=100)
+    progress.update(10)
+    self.assertIn("? steps/s", progress.line(10, {"loss": 0.5}))
+    progress.update(20)
+    line = progress.line(20, {"loss": 0.25})
+    self.assertRegex(line, r"20/100 .* steps/s \| ETA \d+m\d\ds \| loss 0.25")
+    self.assertEqual(logs.format_duration(3725), "1h02m05s")
+
+
+if __name__ == "__main__":
+  absltest.main()
