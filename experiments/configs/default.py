@@ -90,8 +90,8 @@ def get_config(arg=None):
   config.train.keep_checkpoints = 2  # latest ones kept for resuming
   # Pretrained box flow (realnvp.py's model_best.npz), for the VAE only.
   config.train.flow_params = ""
-  # Largest shift of each box bound when pretraining the flow (official
-  # bbox jitter), net-frame units.
+  # Largest shift of each box corner coordinate when pretraining the flow
+  # (official bbox jitter), net-frame units.
   config.train.box_jitter = 0.1
 
   config.eval = ml_collections.ConfigDict()

@@ -7,7 +7,7 @@ Train it before vae.py:
       --workdir=runs/realnvp --config.data.directory=data/mugs
 
 Maximum likelihood of the 8 corners of each view's box in the net frame,
-each bound jittered by up to +-0.1 as the official training. The box is
+each coordinate jittered by up to +-0.1 as the official training. The box is
 that of the view's occupied query points (the official data carries the
 complete surface's). The lowest validation NLL selects `model_best.npz`.
 Deviations: batch 256 and lr 1e-4 instead of 1500 and 1e-5 (1000 epochs

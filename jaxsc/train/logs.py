@@ -127,7 +127,10 @@ class MetricLogs:
     self._jsonl.write(json.dumps(record) + "\n")
     self._jsonl.flush()
     for name, value in values.items():
-      self._tb.add_scalar(f"{split}/{name}", value, step)
+      # NaN marks an undefined score (e.g. no uncertain points); TensorBoard
+      # would only warn about it.
+      if math.isfinite(value):
+        self._tb.add_scalar(f"{split}/{name}", value, step)
 
   def report(self, step: int, metrics: Mapping[str, float]) -> None:
     """Updates the rate and prints one progress line."""

@@ -95,19 +95,24 @@ def _bounds(batch: Batch) -> tuple[jax.Array, jax.Array]:
 
 def boxes(batch: Batch, key: jax.Array | None = None,
           jitter: float = 0.0) -> jax.Array:
-  """`(b, 24)` box corners of the views, bounds moved by U(-jitter, jitter).
+  """`(b, 24)` box corners of the views, each number moved by U(-jitter,
+  jitter).
+
+  Jittering all 24 numbers on their own (not the 6 bounds) gives the flow a
+  density of full dimension: exact boxes lie on a 6-d subset of R^24,
+  where a likelihood grows without bound.
 
   Args:
     batch: views whose labels are the true occupancy.
     key: draws the jitter; None for none.
-    jitter: largest shift of each of the 6 bounds, net-frame units.
+    jitter: largest shift of each corner coordinate, net-frame units.
   """
   low, high = _bounds(batch)
+  corners = vae.box_corners(jnp.stack([low, high], axis=1), xnp=jnp)
   if key is not None and jitter > 0:
-    shift = jax.random.uniform(key, (2,) + low.shape, minval=-jitter,
-                               maxval=jitter)
-    low, high = low + shift[0], high + shift[1]
-  return vae.box_corners(jnp.stack([low, high], axis=1), xnp=jnp)
+    corners = corners + jax.random.uniform(key, corners.shape,
+                                           minval=-jitter, maxval=jitter)
+  return corners
 
 
 def _vae_loss(flow: nnx.Module) -> LossFn:

@@ -260,12 +260,12 @@ class BoxesTest(absltest.TestCase):
       np.testing.assert_allclose(corners[i].min(0), occupied.min(0))
       np.testing.assert_allclose(corners[i].max(0), occupied.max(0))
 
-  def test_jitter_moves_bounds_within_range(self):
+  def test_jitter_moves_every_coordinate_within_range(self):
     batch = _batch(_config())
     plain = np.asarray(step.boxes(batch))
     moved = np.asarray(step.boxes(batch, jax.random.key(0), 0.1))
     self.assertTrue(np.all(np.abs(moved - plain) <= 0.1 + 1e-6))
-    self.assertFalse(np.allclose(moved, plain))
+    self.assertTrue(np.all(moved != plain))
 
 
 class EvalStepTest(parameterized.TestCase):
