@@ -38,9 +38,7 @@ import collections
 import dataclasses
 import json
 import math
-import os
 import pathlib
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
@@ -52,7 +50,7 @@ from jaxsc.data import augment as augment_lib
 from jaxsc.data import dataset as dataset_lib
 from jaxsc.data import objects, pipeline
 from jaxsc.geometry import cameras, frames
-from jaxsc.meshing import chunks
+from jaxsc.meshing import chunks, export
 from jaxsc.types import PointCloud
 from jaxsc.uncertainty import thresholds
 
@@ -635,17 +633,7 @@ def write_text(path, text: str) -> None:
     path: the file.
     text: its content.
   """
-  path = pathlib.Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                             dir=path.parent)
-  try:
-    with os.fdopen(fd, "w") as f:
-      f.write(text)
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
+  export.write_bytes_atomic(path, text.encode())
 
 
 def summary_markdown(means: Mapping[str, Mapping[str, float]],
