@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import zipfile
 import zlib
 
@@ -95,6 +96,44 @@ def file_sha256(path: str) -> str:
   return digest.hexdigest()
 
 
+# numpy parses .npy headers with `ast.literal_eval`, and CPython 3.11's AST
+# constructor is not thread-safe: grain's read threads parsing at once die
+# with "SystemError: AST constructor recursion depth mismatch". Headers are
+# tiny, so one process-wide lock around the parse costs nothing.
+_HEADER_LOCK = threading.Lock()
+
+
+def read_npy(f) -> np.ndarray:
+  """Reads one `.npy` stream; safe to call from several threads at once.
+
+  Args:
+    f: a binary file object positioned at the start of a `.npy` record.
+
+  Returns:
+    The array, with the stored shape, dtype and memory order.
+
+  Raises:
+    ValueError: on a bad magic string or header, an object dtype (never
+      unpickled) or a truncated payload.
+  """
+  version = np.lib.format.read_magic(f)
+  with _HEADER_LOCK:
+    if version == (1, 0):
+      shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+    else:
+      shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+  if dtype.hasobject:
+    raise ValueError("object arrays are never read (they need pickle)")
+  count = int(np.prod(shape, dtype=np.int64))
+  data = f.read(count * dtype.itemsize)
+  if len(data) != count * dtype.itemsize:
+    raise ValueError(f"array payload truncated: {len(data)} of "
+                     f"{count * dtype.itemsize} bytes")
+  array = np.frombuffer(data, dtype=dtype, count=count)
+  # frombuffer views immutable bytes; a copy gives callers a writable array.
+  return array.reshape(shape, order="F" if fortran else "C").copy()
+
+
 # What a damaged zip or .npy member raises while being read.
 _READ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError,
                 ValueError, KeyError)
@@ -139,7 +178,7 @@ class ShardReader:
       raise DatasetError(f"{self.path}: shard has no member {name!r}")
     try:
       with self._zip.open(f"{name}.npy") as f:
-        array = np.lib.format.read_array(f, allow_pickle=False)
+        array = read_npy(f)
         # Reading to the end makes zipfile compare the CRC-32.
         if f.read(1):
           raise ValueError("trailing bytes after the array")
