@@ -7,14 +7,14 @@ scale 1 and bias 0, and the kernel (not the bias) of the second layer of
 every `ResnetBlockFC` zero; the original ConvONet 2-D U-Net uses
 Xavier-normal conv weights and zero biases.
 
-Convolutions with a 3-wide kernel use Winograd F(2, 3) (`conv_same`): on
-XLA CPU (2-core Zen, jaxlib 0.10.2) a 32-channel 32^3 conv takes 42 ms
-against 87 ms for `lax.conv_general_dilated`, a 96-channel one 87 against
-261 ms, and the 2-D U-Net's training gradient is ~10% faster too.
+Convolutions with a 3-wide kernel use Winograd F(4, 3) or F(2, 3)
+(`conv_same`): on XLA CPU (2-core Zen, jaxlib 0.10.2) they run 3-7x faster
+than `lax.conv_general_dilated`, forward and backward.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -117,57 +117,100 @@ class ResnetBlockFC(nnx.Module):
     return h + (x if self.shortcut is None else self.shortcut(x))
 
 
-# Winograd F(2, 3) transforms (Lavin & Gray, arXiv:1509.09308, eq. 7): two
-# outputs of a 3-tap correlation from four inputs with four products.
-_WINOGRAD_G = np.array([[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5],
-                        [0.0, 0.0, 1.0]], np.float32)
+@dataclasses.dataclass(frozen=True)
+class _Winograd:
+  """Transforms of Winograd F(m, 3) (Lavin & Gray, arXiv:1509.09308).
 
-
-def _winograd_input(xp: jax.Array, tiles: tuple[int, ...]) -> jax.Array:
-  """`B^T d B` of every 4-wide tile (stride 2) of a padded input.
-
-  Returns `(4,) * d + (b, *tiles, c)`, frequency axes last-spatial first.
+  m outputs of a 3-tap correlation from a = m + 2 inputs with a products:
+  `y = AT @ ((G @ g) * (BT @ d))` per axis.
   """
+
+  m: int
+  bt: np.ndarray  # (a, a) input transform
+  g: np.ndarray  # (a, 3) kernel transform
+  at: np.ndarray  # (m, a) output transform
+
+
+_F2 = _Winograd(
+  m=2,
+  bt=np.array([[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]],
+              np.float64),
+  g=np.array([[1, 0, 0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0, 0, 1]],
+             np.float64),
+  at=np.array([[1, 1, 1, 0], [0, 1, -1, -1]], np.float64))
+_F4 = _Winograd(
+  m=4,
+  bt=np.array([[4, 0, -5, 0, 1, 0], [0, -4, -4, 1, 1, 0],
+               [0, 4, -4, -1, 1, 0], [0, -2, -1, 2, 1, 0],
+               [0, 2, -1, -2, 1, 0], [0, 4, 0, -5, 0, 1]], np.float64),
+  g=np.array([[1 / 4, 0, 0], [-1 / 6, -1 / 6, -1 / 6],
+              [-1 / 6, 1 / 6, -1 / 6], [1 / 24, 1 / 12, 1 / 6],
+              [1 / 24, -1 / 12, 1 / 6], [0, 0, 1]], np.float64),
+  at=np.array([[1, 1, 1, 1, 1, 0], [0, 1, -1, 2, -2, 0],
+               [0, 1, 1, 4, 4, 0], [0, 1, -1, 8, -8, 1]], np.float64))
+
+
+def _combine(rows: list[jax.Array], coefficients: np.ndarray) -> jax.Array:
+  """`sum_j coefficients[j] * rows[j]`, skipping zeros (XLA fuses it)."""
+  out = None
+  for c, row in zip(coefficients, rows, strict=True):
+    if c == 0:
+      continue
+    term = row if c == 1 else -row if c == -1 else float(c) * row
+    out = term if out is None else out + term
+  return out
+
+
+def _winograd_input(xp: jax.Array, tiles: tuple[int, ...],
+                    w: _Winograd) -> jax.Array:
+  """`BT d B` of every a-wide tile (stride m) of a padded input.
+
+  Returns `(a,) * d + (b, *tiles, c)`, frequency axes last-spatial first.
+  """
+  a = w.bt.shape[0]
   v = xp
   for k, count in enumerate(tiles):
     axis = 2 * k + 1  # k frequency axes and the batch axis come first
-    rows = [jax.lax.slice_in_dim(v, i, i + 2 * count - 1, stride=2,
-                                 axis=axis) for i in range(4)]
-    v = jnp.stack([rows[0] - rows[2], rows[1] + rows[2], rows[2] - rows[1],
-                   rows[1] - rows[3]], axis=0)
+    rows = [jax.lax.slice_in_dim(v, i, i + w.m * (count - 1) + 1,
+                                 stride=w.m, axis=axis) for i in range(a)]
+    v = jnp.stack([_combine(rows, w.bt[f]) for f in range(a)], axis=0)
   return v
 
 
-def _winograd_output(m: jax.Array, d: int) -> jax.Array:
-  """`A^T m A` of every tile, interleaved back to `(b, *2 tiles, o)`."""
-  tiles = m.shape[d + 1:-1]
+def _winograd_output(y: jax.Array, d: int, w: _Winograd) -> jax.Array:
+  """`AT y A` of every tile, interleaved back to `(b, *m tiles, o)`."""
+  tiles = y.shape[d + 1:-1]
+  a = w.bt.shape[0]
   for _ in range(d):
-    m = jnp.stack([m[0] + m[1] + m[2], m[1] - m[2] - m[3]], axis=-2)
-  # Now (b, *tiles, 2_{d-1}, ..., 2_0, o): put each 2 after its tile axis.
+    rows = [y[j] for j in range(a)]
+    y = jnp.stack([_combine(rows, w.at[i]) for i in range(w.m)], axis=-2)
+  # Now (b, *tiles, m_{d-1}, ..., m_0, o): put each m after its tile axis.
   order = [0]
   for k in range(d):
     order += [1 + k, 2 * d - k]
-  m = m.transpose(order + [2 * d + 1])
-  return m.reshape((m.shape[0],) + tuple(2 * t for t in tiles)
-                   + (m.shape[-1],))
+  y = y.transpose(order + [2 * d + 1])
+  return y.reshape((y.shape[0],) + tuple(w.m * t for t in tiles)
+                   + (y.shape[-1],))
 
 
-def _conv_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
-  """Winograd F(2^d, 3^d) convolution of even-sized inputs."""
+def _conv_winograd(x: jax.Array, kernel: jax.Array,
+                   w: _Winograd) -> jax.Array:
+  """Winograd F(m^d, 3^d) convolution of inputs with sizes divisible by m."""
   d = x.ndim - 2
+  a = w.bt.shape[0]
   c, o = kernel.shape[-2:]
-  tiles = tuple(n // 2 for n in x.shape[1:-1])
+  tiles = tuple(n // w.m for n in x.shape[1:-1])
   xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
-  v = _winograd_input(xp, tiles).reshape(4**d, -1, c)
+  v = _winograd_input(xp, tiles, w).reshape(a**d, -1, c)
   u = kernel
-  g = jnp.asarray(_WINOGRAD_G, kernel.dtype)
+  g = jnp.asarray(w.g, kernel.dtype)
   for _ in range(d):
     u = jnp.tensordot(g, u, axes=([1], [d - 1]))
   # u is (f_0, ..., f_{d-1}, c, o); v's frequency axes run the other way.
   u = u.transpose(tuple(range(d - 1, -1, -1)) + (d, d + 1))
-  m = jnp.einsum("fnc,fco->fno", v, u.reshape(4**d, c, o))
-  return _winograd_output(m.reshape((4,) * d + (x.shape[0],) + tiles + (o,)),
-                          d)
+  y = jnp.einsum("fnc,fco->fno", v, u.reshape(a**d, c, o))
+  return _winograd_output(y.reshape((a,) * d + (x.shape[0],) + tiles + (o,)),
+                          d, w)
 
 
 def _conv_taps(x: jax.Array, kernel: jax.Array) -> jax.Array:
@@ -193,11 +236,14 @@ def _conv_taps(x: jax.Array, kernel: jax.Array) -> jax.Array:
 def conv_same(x: jax.Array, kernel: jax.Array) -> jax.Array:
   """Stride-1 convolution with a 3-wide kernel and zero padding 1.
 
-  Even-sized inputs (every U-Net level) use Winograd F(2, 3) per axis:
-  3.4x fewer products in 3-D than direct convolution, with float32 errors
-  ~1e-7 relative; odd sizes use one matmul over taps (`_conv_taps`). On XLA
-  CPU both run several times faster than `lax.conv_general_dilated`, in
-  the forward and the backward pass.
+  Inputs whose sizes are multiples of 4 and at least 16 use Winograd
+  F(4, 3) per axis (8x fewer products in 3-D than direct convolution,
+  float32 errors ~3e-5 of the output's scale); other even sizes F(2, 3)
+  (3.4x fewer, ~5e-7); odd sizes one matmul over taps (`_conv_taps`). On
+  XLA CPU (2-core Zen) a 32-channel 32^3 conv takes 19 ms with F(4, 3), 43
+  with F(2, 3) and 139 with `lax.conv_general_dilated`; its gradient 78,
+  151 and more; F(4, 3) loses only at 8^3, where a tile covers half the
+  volume (benchmarks/bm_conv.py).
 
   Args:
     x: `(b, *spatial, c)` with d = 2 or 3 spatial axes.
@@ -211,8 +257,11 @@ def conv_same(x: jax.Array, kernel: jax.Array) -> jax.Array:
   c, o = kernel.shape[-2:]
   if kernel.shape != (3,) * d + (c, o) or x.shape[-1] != c:
     raise ValueError(f"kernel {kernel.shape} does not fit x {x.shape}")
-  if all(n % 2 == 0 for n in x.shape[1:-1]):
-    return _conv_winograd(x, kernel)
+  spatial = x.shape[1:-1]
+  if all(n % 4 == 0 and n >= 16 for n in spatial):
+    return _conv_winograd(x, kernel, _F4)
+  if all(n % 2 == 0 for n in spatial):
+    return _conv_winograd(x, kernel, _F2)
   return _conv_taps(x, kernel)
 
 
@@ -284,13 +333,31 @@ class GroupNorm(nnx.Module):
   def __call__(self, x: jax.Array) -> jax.Array:
     """`(b, *spatial, c)` -> same shape."""
     b, c = x.shape[0], x.shape[-1]
-    g = x.reshape(b, -1, self.groups, c // self.groups)
-    mean = jnp.mean(g, axis=(1, 3), keepdims=True)
-    var = jnp.mean(jnp.square(g - mean), axis=(1, 3), keepdims=True)
-    g = (g - mean) * jax.lax.rsqrt(var + self.eps)
-    y = g.reshape(x.shape)
-    return (y * channelwise(self.scale[...], y.ndim)
-            + channelwise(self.bias[...], y.ndim))
+    per_group = c // self.groups
+    space = tuple(range(1, x.ndim - 1))
+    shape = (b,) + (1,) * len(space) + (c,)
+    # Per-channel sums over space are one streaming pass that XLA CPU runs
+    # several times faster, forward and backward, than reducing a
+    # (b, n, groups, c/groups) view. Shifting by one value of each group
+    # keeps E[d^2] - E[d]^2 free of cancellation when the mean is large
+    # against the spread; the output does not depend on the shift, so no
+    # gradient flows to it.
+    first = x[(slice(None),) + (0,) * len(space) + (slice(None),)]
+    shift = jax.lax.stop_gradient(
+      jnp.repeat(first[:, ::per_group], per_group, axis=1))
+    d = x - shift.reshape(shape)
+    count = math.prod(x.shape[1:-1]) * per_group
+
+    def group_mean(v):
+      return jnp.sum(v, axis=space).reshape(b, self.groups, -1).sum(-1) / count
+
+    mean = group_mean(d)
+    inv = jax.lax.rsqrt(jnp.maximum(group_mean(jnp.square(d))
+                                    - jnp.square(mean), 0.0) + self.eps)
+    a = jnp.repeat(inv, per_group, axis=1) * self.scale[...][None]
+    mean = jnp.repeat(mean, per_group, axis=1)
+    return ((d - mean.reshape(shape)) * a.reshape(shape)
+            + self.bias[...].reshape(shape[1:])[None])
 
 
 def max_pool2(x: jax.Array) -> jax.Array:

@@ -2,6 +2,7 @@
 
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -35,16 +36,46 @@ def numpy_upsample(x):
   return x
 
 
-# Even sizes run Winograd F(2, 3), odd ones the tap matmul.
+# Sizes 16 and 32 run Winograd F(4, 3), other even sizes F(2, 3), odd
+# ones the tap matmul.
 @pytest.mark.parametrize("d,c,o,size", [(2, 3, 5, 5), (3, 4, 2, 5),
-                                        (2, 3, 5, 6), (3, 4, 2, 4)])
+                                        (2, 3, 5, 6), (3, 4, 2, 4),
+                                        (2, 3, 5, 32), (3, 4, 2, 16)])
 def test_conv_same_matches_numpy(d, c, o, size):
   rng = np.random.default_rng(d)
   x = rng.standard_normal((2,) + (size,) * d + (c,)).astype(np.float32)
   kernel = rng.standard_normal((3,) * d + (c, o)).astype(np.float32)
-  got = layers.conv_same(jnp.asarray(x), jnp.asarray(kernel))
-  np.testing.assert_allclose(got, numpy_conv(x, kernel), rtol=1e-4,
-                             atol=1e-4)
+  got = np.asarray(layers.conv_same(jnp.asarray(x), jnp.asarray(kernel)))
+  expected = numpy_conv(x, kernel)
+  # F(4, 3)'s transforms hold entries up to 8 and 1/24: float32 errors
+  # are ~3e-5 of the output's scale, not of each value.
+  error = np.max(np.abs(got - expected)) / np.max(np.abs(expected))
+  assert error < 1e-4
+
+
+@pytest.mark.parametrize("size", [16, 8])
+def test_conv_same_gradient_matches_lax(size):
+  # The U-Net trains through the Winograd transforms: their autodiff must
+  # be the convolution's gradient.
+  rng = np.random.default_rng(3)
+  x = jnp.asarray(rng.standard_normal((1,) + (size,) * 3 + (3,)),
+                  jnp.float32)
+  kernel = jnp.asarray(rng.standard_normal((3, 3, 3, 3, 4)), jnp.float32)
+  target = jnp.asarray(rng.standard_normal((1,) + (size,) * 3 + (4,)),
+                       jnp.float32)
+
+  def loss(conv, x, kernel):
+    return jnp.sum((conv(x, kernel) - target) ** 2)
+
+  def lax_conv(x, kernel):
+    return jax.lax.conv_general_dilated(
+      x, kernel, (1, 1, 1), "SAME",
+      dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest")
+
+  got = jax.grad(lambda *a: loss(layers.conv_same, *a), (0, 1))(x, kernel)
+  want = jax.grad(lambda *a: loss(lax_conv, *a), (0, 1))(x, kernel)
+  for g, w in zip(got, want, strict=True):
+    assert np.max(np.abs(g - w)) < 1e-4 * np.max(np.abs(w))
 
 
 def test_upsample_matches_torch_formula():
@@ -61,20 +92,23 @@ def test_max_pool_matches_numpy():
     layers.max_pool2(jnp.zeros((1, 3, 4, 2)))
 
 
-def test_group_norm_matches_numpy():
+# A mean 1e5 times the spread must not cancel in the one-pass variance.
+@pytest.mark.parametrize("spread,mean", [(3.0, 1.0), (0.01, 1000.0)])
+def test_group_norm_matches_numpy(spread, mean):
   rng = np.random.default_rng(2)
-  x = rng.standard_normal((2, 3, 3, 3, 6)).astype(np.float32) * 3 + 1
+  x = (rng.standard_normal((2, 3, 3, 3, 6)) * spread + mean).astype(
+    np.float32)
   norm = layers.GroupNorm(6, 3)
   norm.scale[...] = rng.standard_normal(6)
   norm.bias[...] = rng.standard_normal(6)
-  g = x.reshape(2, -1, 3, 2)
+  g = x.astype(np.float64).reshape(2, -1, 3, 2)
   mean = g.mean(axis=(1, 3), keepdims=True)
   var = g.var(axis=(1, 3), keepdims=True)
   expected = ((g - mean) / np.sqrt(var + 1e-5)).reshape(x.shape)
   expected = expected * np.asarray(norm.scale[...]) + np.asarray(
     norm.bias[...])
-  np.testing.assert_allclose(norm(jnp.asarray(x)), expected, rtol=1e-4,
-                             atol=1e-4)
+  np.testing.assert_allclose(norm(jnp.asarray(x)), expected, rtol=1e-3,
+                             atol=1e-3)
 
 
 def test_transposed_conv_matches_numpy():
