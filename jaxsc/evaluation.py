@@ -45,12 +45,12 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 import numpy as np
 import trimesh
 
-from jaxsc import api, methods, metrics
+from jaxsc import api, atomic, methods, metrics
 from jaxsc.data import augment as augment_lib
 from jaxsc.data import dataset as dataset_lib
 from jaxsc.data import objects, pipeline
 from jaxsc.geometry import cameras, frames
-from jaxsc.meshing import chunks, export
+from jaxsc.meshing import chunks
 from jaxsc.types import PointCloud
 from jaxsc.uncertainty import thresholds
 
@@ -633,7 +633,7 @@ def write_text(path, text: str) -> None:
     path: the file.
     text: its content.
   """
-  export.write_bytes_atomic(path, text.encode())
+  atomic.write_bytes(path, text.encode())
 
 
 def summary_markdown(means: Mapping[str, Mapping[str, float]],

@@ -36,14 +36,13 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import pathlib
-import tempfile
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
 import scipy.spatial
+
+from jaxsc import atomic
 
 FREE, OCCUPIED, UNCERTAIN = 0, 1, 2
 
@@ -397,17 +396,7 @@ def write_csv(path, rows: Sequence[Mapping[str, object]]) -> None:
   writer.writeheader()
   for row in rows:
     writer.writerow({k: _plain(v) for k, v in row.items()})
-  path = pathlib.Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                             dir=path.parent)
-  try:
-    with os.fdopen(fd, "w", newline="") as f:
-      f.write(text.getvalue())
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
+  atomic.write_text(path, text.getvalue())
 
 
 def _plain(value):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import pathlib
-import tempfile
 
 import matplotlib
 
@@ -20,7 +19,7 @@ matplotlib.use("Agg")  # headless: must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxsc import render  # noqa: E402
+from jaxsc import atomic, render  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
 from jaxsc.meshing import marching  # noqa: E402
 
@@ -120,15 +119,8 @@ def write_preview(path: str | os.PathLike, result) -> None:
   fig.suptitle(f"{result.name}: {result.method}, occupied (grey), uncertain "
                "(red), input (blue)", fontsize=9)
   fig.tight_layout()
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                             dir=path.parent)
-  os.close(fd)
   try:
-    fig.savefig(tmp, dpi=100, format="png")
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
+    with atomic.replacing(path) as tmp:
+      fig.savefig(tmp, dpi=100, format="png")
   finally:
     plt.close(fig)

@@ -26,6 +26,7 @@ import pathlib
 import numpy as np
 import trimesh
 
+from jaxsc import atomic
 from jaxsc.meshing import export
 from jaxsc.meshing.grid import VoxelGrid
 
@@ -167,7 +168,7 @@ class CompletionResult:
       preview_lib.write_preview(folder / "preview.png", self)
       written.append(folder / "preview.png")
     text = json.dumps(self.summary(), indent=1)
-    export.write_bytes_atomic(folder / "result.json", text.encode())
+    atomic.write_bytes(folder / "result.json", text.encode())
     written.append(folder / "result.json")
     return written
 

@@ -12,10 +12,10 @@ labelled on the spot.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 from absl import app, flags
+
+from jaxsc import atomic
 
 _OUTPUT = flags.DEFINE_string("output", None, "PNG file to write")
 _SEED = flags.DEFINE_integer("seed", 1, "procedural mug seed")
@@ -124,10 +124,11 @@ def draw(scene: dict, path: str) -> None:
   figure.suptitle(f"{scene['title']} ({scene['status']}, "
                   f"{int(scene['uncertain'].sum())} uncertain queries)")
   figure.tight_layout()
-  tmp = f"{path}.{os.getpid()}.tmp.png"
-  figure.savefig(tmp, dpi=120)
-  plt.close(figure)
-  os.replace(tmp, path)
+  try:
+    with atomic.replacing(path) as tmp:
+      figure.savefig(tmp, dpi=120, format="png")
+  finally:
+    plt.close(figure)
 
 
 def main(argv: list[str]) -> None:

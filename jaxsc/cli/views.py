@@ -10,8 +10,6 @@ depth image, and the cloud in the gravity-aligned frame the network sees.
 
 from __future__ import annotations
 
-import os
-
 import matplotlib
 
 matplotlib.use("Agg")  # headless: must precede pyplot
@@ -21,6 +19,7 @@ import numpy as np  # noqa: E402
 from absl import app, flags  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+from jaxsc import atomic  # noqa: E402
 from jaxsc.data import augment, views  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
 from jaxsc.shapes import mugs  # noqa: E402
@@ -128,12 +127,11 @@ def write_figure(path: str, seed: int, num_mugs: int) -> None:
   handled = [s for s in seeds if mugs.make_mug(s).handle_mesh is not None]
   _draw_view(fig, grid, (handled or [seed])[0], cols)
   fig.tight_layout()
-  folder = os.path.dirname(os.path.abspath(path))
-  os.makedirs(folder, exist_ok=True)
-  tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp")
-  fig.savefig(tmp, dpi=110, format="png")
-  plt.close(fig)
-  os.replace(tmp, path)
+  try:
+    with atomic.replacing(path) as tmp:
+      fig.savefig(tmp, dpi=110, format="png")
+  finally:
+    plt.close(fig)
 
 
 def main(argv: list[str]) -> None:

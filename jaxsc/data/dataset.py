@@ -39,6 +39,7 @@ import threading
 
 import numpy as np
 
+from jaxsc import atomic
 from jaxsc.data import queries as queries_lib
 from jaxsc.data import shard as shard_lib
 from jaxsc.data import uncertain as uncertain_lib
@@ -166,12 +167,8 @@ def shard_name(index: int) -> str:
 
 def write_json(path: str, data: dict) -> None:
   """Writes JSON atomically (temporary name, then rename)."""
-  tmp = f"{path}.{os.getpid()}{shard_lib.TMP_SUFFIX}"
-  with open(tmp, "w") as f:
-    json.dump(data, f, indent=1, sort_keys=True)
-    f.flush()
-    os.fsync(f.fileno())
-  os.replace(tmp, path)
+  atomic.write_text(path, json.dumps(data, indent=1, sort_keys=True),
+                    sync=True)
 
 
 def read_manifest(root: str, require_complete: bool = True) -> dict:

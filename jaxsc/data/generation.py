@@ -246,8 +246,11 @@ def write_dataset(root: str, config: DatasetConfig, workers: int = 2,
   manifest = _start_manifest(root, config, sources)
   if manifest.get("complete"):
     return manifest
+  # A killed writer leaves its temporary file (`jaxsc.atomic` names them
+  # `.<shard>.<random>.tmp`); nothing else in the folder ends that way.
   for stale in glob.glob(os.path.join(root, dataset_lib.OBJECTS_DIR,
-                                      f"*{shard.TMP_SUFFIX}")):
+                                      f"*{shard.TMP_SUFFIX}"),
+                         include_hidden=True):
     os.remove(stale)
   entries = {i: e for i, s in enumerate(sources)
              if (e := _existing_entry(root, config, i, s)) is not None}

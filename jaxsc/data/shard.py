@@ -27,6 +27,8 @@ import zlib
 
 import numpy as np
 
+from jaxsc import atomic
+
 # Zip cannot store dates before 1980; any fixed value makes bytes stable.
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 META = "meta"
@@ -58,19 +60,12 @@ def write_shard(path: str, arrays: dict[str, np.ndarray],
   members = dict(arrays)
   members[META] = np.frombuffer(
     json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
-  tmp = f"{path}.{os.getpid()}{TMP_SUFFIX}"
-  try:
-    with open(tmp, "wb") as f:
-      with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED,
-                           allowZip64=True) as zf:
-        for name in sorted(members):
-          _write_member(zf, name, members[name])
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  finally:
-    if os.path.exists(tmp):
-      os.remove(tmp)
+  with atomic.replacing(path, suffix=TMP_SUFFIX) as tmp, open(tmp, "wb") as f:
+    with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+      for name in sorted(members):
+        _write_member(zf, name, members[name])
+    f.flush()
+    os.fsync(f.fileno())
   return os.path.getsize(path)
 
 

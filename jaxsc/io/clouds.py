@@ -17,11 +17,11 @@ from __future__ import annotations
 import os
 import pathlib
 import struct
-import tempfile
 import zipfile
 
 import numpy as np
 
+from jaxsc import atomic
 from jaxsc.io.errors import InputError
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz")
@@ -458,19 +458,6 @@ def as_points(array: np.ndarray, source) -> np.ndarray:
 # ---------------------------------------------------------------- writing
 
 
-def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                             dir=path.parent)
-  try:
-    with os.fdopen(fd, "wb") as f:
-      f.write(data)
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
-
-
 def _points_f32(points) -> np.ndarray:
   points = np.asarray(points, np.float32)
   if points.ndim != 2 or points.shape[1] != 3:
@@ -510,20 +497,13 @@ def write_cloud(path: str | os.PathLike, points, *,
   elif suffix == ".xyz":
     data = _text(points)
   elif suffix == ".npy":
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npy",
-                               dir=path.parent)
-    os.close(fd)
-    try:
+    # np.save appends ".npy" to a name without it.
+    with atomic.replacing(path, suffix=".tmp.npy") as tmp:
       np.save(tmp, points, allow_pickle=False)
-      os.replace(tmp, path)
-    except BaseException:
-      os.unlink(tmp)
-      raise
     return
   else:
     raise ValueError(f"path: unsupported cloud suffix {suffix!r} of {path}")
-  _write_atomic(path, data)
+  atomic.write_bytes(path, data)
 
 
 def _text(points: np.ndarray) -> bytes:

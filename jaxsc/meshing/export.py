@@ -9,34 +9,19 @@ glTF viewers show the occupied mesh through it.
 
 from __future__ import annotations
 
-import os
 import pathlib
-import tempfile
 
 import numpy as np
 import trimesh
 from trimesh.visual.material import PBRMaterial
+
+from jaxsc import atomic
 
 MESH_FORMATS = ("ply", "obj", "off", "glb")
 
 OCCUPIED_RGBA = (178, 178, 178, 255)
 UNCERTAIN_RGBA = (255, 0, 0, 96)
 POINTS_RGBA = (30, 90, 255, 255)
-
-
-def write_bytes_atomic(path, data: bytes) -> None:
-  """Writes `data` to `path` through a temporary file in the same folder."""
-  path = pathlib.Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                             dir=path.parent)
-  try:
-    with os.fdopen(fd, "wb") as f:
-      f.write(data)
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
 
 
 def _suffix(path, allowed) -> str:
@@ -57,7 +42,7 @@ def write_mesh(path, mesh: trimesh.Trimesh) -> None:
   """
   data = trimesh.exchange.export.export_mesh(
     mesh, file_obj=None, file_type=_suffix(path, MESH_FORMATS))
-  write_bytes_atomic(path, data.encode() if isinstance(data, str) else data)
+  atomic.write_bytes(path, data.encode() if isinstance(data, str) else data)
 
 
 def _material(name: str, rgba, blend: bool) -> PBRMaterial:
@@ -133,4 +118,4 @@ def write_scene(path, occupied: trimesh.Trimesh | None = None,
   if not scene.geometry:
     raise ValueError("nothing to write: occupied, uncertain and points are "
                      "all empty")
-  write_bytes_atomic(path, scene.export(file_type="glb"))
+  atomic.write_bytes(path, scene.export(file_type="glb"))

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from jaxsc import atomic
 from jaxsc.models import factory
 
 FORMAT = "jaxsc-params-1"
@@ -77,9 +78,9 @@ def save_params(path: str | os.PathLike, model_config: Any,
     raise ValueError("params use a reserved name")
   arrays[_CONFIG_KEY] = np.array(json.dumps(_plain_config(model_config)))
   arrays[_FORMAT_KEY] = np.array(FORMAT)
-  tmp = f"{os.fspath(path)}.tmp.npz"
-  np.savez(tmp, **arrays)
-  os.replace(tmp, path)
+  # np.savez appends ".npz" to a name without it.
+  with atomic.replacing(path, suffix=".tmp.npz") as tmp:
+    np.savez(tmp, **arrays)
 
 
 def _read(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -28,6 +28,8 @@ import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
 
+from jaxsc import atomic
+
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
 CONFIG_FILE = "config.json"
@@ -83,11 +85,8 @@ def write_config(workdir: str, config) -> None:
   """Writes `workdir/config.json` atomically (primary process only)."""
   if jax.process_index() != 0:
     return
-  os.makedirs(workdir, exist_ok=True)
-  path = os.path.join(workdir, CONFIG_FILE)
-  with open(f"{path}.tmp", "w") as f:
-    json.dump(config_dict(config), f, indent=1, sort_keys=True)
-  os.replace(f"{path}.tmp", path)
+  atomic.write_text(os.path.join(workdir, CONFIG_FILE),
+                    json.dumps(config_dict(config), indent=1, sort_keys=True))
 
 
 def _manager(directory: str, keep: int, best: bool) -> ocp.CheckpointManager:

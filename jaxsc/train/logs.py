@@ -21,6 +21,8 @@ from collections.abc import Mapping
 
 import tensorboardX
 
+from jaxsc import atomic
+
 METRICS_FILE = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"
 
@@ -43,10 +45,7 @@ def _truncate_after(path: str, step: int) -> None:
   kept = [line for line in lines if json.loads(line)["step"] <= step]
   if len(kept) == len(lines):
     return
-  tmp = f"{path}.tmp"
-  with open(tmp, "w") as f:
-    f.writelines(kept)
-  os.replace(tmp, path)
+  atomic.write_text(path, "".join(kept))
 
 
 def format_duration(seconds: float) -> str:

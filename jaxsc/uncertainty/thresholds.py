@@ -15,14 +15,12 @@ pair, because rules such as the gradient one recompute their band for each.
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
-import tempfile
 from collections.abc import Callable
 
 import numpy as np
 
-from jaxsc import metrics
+from jaxsc import atomic, metrics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,21 +154,6 @@ def sweep_thresholds(scores, labels,
                         float(taus[best]), best_u)
 
 
-def _write_atomic(path, write: Callable[[str], None]) -> None:
-  """Calls `write(tmp)` on a temporary name in `path`'s folder, renames."""
-  path = pathlib.Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                             dir=path.parent)
-  os.close(fd)
-  try:
-    write(tmp)
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
-
-
 def write_sweep_csv(path, sweep: ThresholdSweep) -> None:
   """Writes one row per pair: tau, tau_u, occupied_iou, uncertain_iou.
 
@@ -216,4 +199,5 @@ def plot_sweep(path, sweep: ThresholdSweep) -> None:
   ax.set_ylabel("IoU [%]")
   ax.legend()
   fmt = pathlib.Path(path).suffix.lstrip(".") or "png"
-  _write_atomic(path, lambda tmp: fig.savefig(tmp, format=fmt))
+  with atomic.replacing(path) as tmp:
+    fig.savefig(tmp, format=fmt)
