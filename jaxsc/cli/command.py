@@ -1,4 +1,4 @@
-"""What the `complete` and `demo` commands share: their flag parsing.
+"""What the commands share: flag parsing, and the flags of a dataset split.
 
 Each of these commands keeps its flags in its own `flags.FlagValues`, not in
 absl's global `FLAGS`, so both (and other commands defining `--output` or
@@ -9,6 +9,7 @@ the rest; any flag error exits with status 2.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 
@@ -116,3 +117,100 @@ def quiet_libraries() -> None:
   """Hides INFO logs of JAX's start-up unless --verbosity was given."""
   if not flags.FLAGS["verbosity"].present:
     logging.set_verbosity(logging.WARNING)
+
+
+def definer(flag_values: flags.FlagValues) -> Callable[..., flags.FlagHolder]:
+  """`define(kind, name, default, help, **kwargs)` into `flag_values`.
+
+  `kind` names absl's `DEFINE_<kind>` ("string", "integer", "enum", ...).
+  """
+
+  def define(kind, name, default, text, **kwargs):
+    return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
+                                            flag_values=flag_values, **kwargs)
+
+  return define
+
+
+@dataclasses.dataclass(frozen=True)
+class SplitFlags:
+  """The flags of a command that runs models over a dataset split."""
+
+  dataset: flags.FlagHolder
+  protocol: flags.FlagHolder
+  split: flags.FlagHolder
+  output: flags.FlagHolder
+  max_views: flags.FlagHolder
+  batch_size: flags.FlagHolder
+  augment: flags.FlagHolder
+  seed: flags.FlagHolder
+  quiet: flags.FlagHolder
+
+
+def define_split_flags(flag_values: flags.FlagValues, *, split: str,
+                       quiet: str) -> SplitFlags:
+  """Defines `--dataset --protocol --split --output --max_views
+  --batch_size --augment --seed --quiet` (`jaxsc evaluate`, `jaxsc sweep`).
+
+  Args:
+    flag_values: the command's own flags.
+    split: the default split ("test" to evaluate, "val" to tune).
+    quiet: what `--quiet` still prints.
+  """
+  define = definer(flag_values)
+  return SplitFlags(
+    dataset=define("string", "dataset", None, "dataset directory"),
+    protocol=define("enum", "protocol", "view",
+                    "novel views of training objects, or novel instances",
+                    enum_values=["view", "instance", "novel_view",
+                                 "novel_instance"]),
+    split=define("enum", "split", split, "dataset split",
+                 enum_values=["train", "val", "test"]),
+    output=define("string", "output", None, "output folder",
+                  short_name="o"),
+    max_views=define("integer", "max_views", None,
+                     "use at most N views, evenly spread over the split; "
+                     "default all"),
+    batch_size=define("integer", "batch_size", 4, "views per compiled call"),
+    augment=define("bool", "augment", True,
+                   "Algorithm 1's noise on the inputs, as the official "
+                   "evaluation"),
+    seed=define("integer", "seed", 0, "seed of the inputs and sampling"),
+    quiet=define("bool", "quiet", False, f"print {quiet} only"))
+
+
+def check_split_flags(split_flags: SplitFlags,
+                      more: Sequence[tuple[flags.FlagHolder, int]] = ()
+                      ) -> None:
+  """Usage errors (exit 2) for a missing dataset or output, or a count
+  below its least value (`max_views`, `batch_size` and `more`)."""
+  for flag in (split_flags.dataset, split_flags.output):
+    if flag.value is None:
+      raise app.UsageError(f"give --{flag.name}", exitcode=2)
+  for flag, low in ((split_flags.max_views, 1), (split_flags.batch_size, 1),
+                    *more):
+    if flag.value is not None and flag.value < low:
+      raise app.UsageError(f"--{flag.name} must be >= {low}, got "
+                           f"{flag.value}", exitcode=2)
+
+
+def split_views(split_flags: SplitFlags, log: Callable[[str], None]
+                ) -> tuple[str, int, int] | None:
+  """`(protocol, views in the split, views to use)`, or None after logging
+  why the dataset cannot serve them."""
+  from jaxsc import evaluation
+  from jaxsc.data.dataset import Dataset, DatasetError
+
+  protocol = evaluation.protocol_name(split_flags.protocol.value)
+  try:
+    total = len(Dataset(split_flags.dataset.value).split(
+      protocol, split_flags.split.value))
+  except DatasetError as err:
+    log(f"error: --dataset: {err}")
+    return None
+  views = len(evaluation.select_views(total, split_flags.max_views.value))
+  if not views:
+    log(f"error: --dataset {split_flags.dataset.value}: the {protocol} "
+        f"{split_flags.split.value} split holds no view")
+    return None
+  return protocol, total, views

@@ -36,11 +36,9 @@ from jaxsc.cli import command
 FLAGS = flags.FlagValues()
 
 
-def _define(kind, name, default, text, **kwargs):
-  return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
-                                          flag_values=FLAGS, **kwargs)
-
-
+_define = command.definer(FLAGS)
+_DATA = command.define_split_flags(FLAGS, split="test",
+                                    quiet="errors and the table")
 _MODEL = _define("multi_string", "model", [],
                  "model name (trinary, binary, dropout, vae) or .npz file; "
                  "repeat for several columns")
@@ -48,17 +46,6 @@ _METHOD = _define("multi_enum", "method", [],
                   "method of each --model, in order (once per model, or "
                   "never: each model's own)",
                   enum_values=["trinary", "gradient", "dropout", "vae"])
-_DATASET = _define("string", "dataset", None, "dataset directory")
-_PROTOCOL = _define("enum", "protocol", "view",
-                    "novel views of training objects, or novel instances",
-                    enum_values=["view", "instance", "novel_view",
-                                 "novel_instance"])
-_SPLIT = _define("enum", "split", "test", "dataset split",
-                 enum_values=["train", "val", "test"])
-_OUTPUT = _define("string", "output", None, "output folder", short_name="o")
-_MAX_VIEWS = _define("integer", "max_views", None,
-                     "evaluate at most N views, evenly spread over the "
-                     "split; default all")
 _RESOLUTION = _define("integer", "resolution", 128,
                       "mesh grid voxels per axis")
 _MULTIRES = _define("bool", "multires", True,
@@ -72,12 +59,6 @@ _THRESHOLD = _define("float", "threshold", None,
                      "tau of every column; default each model's tuned one")
 _UNCERTAIN = _define("float", "uncertain_threshold", None,
                      "tau_u of every column; default each model's tuned one")
-_BATCH_SIZE = _define("integer", "batch_size", 4, "views per compiled call")
-_AUGMENT = _define("bool", "augment", True,
-                   "Algorithm 1's noise on the inputs, as the official "
-                   "evaluation")
-_SEED = _define("integer", "seed", 0, "seed of the inputs and sampling")
-_QUIET = _define("bool", "quiet", False, "print errors and the table only")
 
 PROGRAM = "jaxsc evaluate"
 
@@ -114,15 +95,7 @@ def column_names(methods_used: list[str], model_names: list[str]
 
 
 def _check_flags() -> None:
-  if _OUTPUT.value is None:
-    raise app.UsageError("give an output folder: --output=DIR", exitcode=2)
-  if _DATASET.value is None:
-    raise app.UsageError("give the dataset: --dataset=DIR", exitcode=2)
-  for flag, low in ((_MAX_VIEWS, 1), (_BATCH_SIZE, 1),
-                    (_CHAMFER_SAMPLES, 1)):
-    if flag.value is not None and flag.value < low:
-      raise app.UsageError(f"--{flag.name} must be >= {low}, got "
-                           f"{flag.value}", exitcode=2)
+  command.check_split_flags(_DATA, [(_CHAMFER_SAMPLES, 1)])
 
 
 def _load(pairs_, log):
@@ -155,7 +128,7 @@ def evaluate(argv_rest: list[str]) -> int:
   from tqdm import tqdm
 
   from jaxsc import evaluation, metrics
-  from jaxsc.data.dataset import Dataset, DatasetError
+  from jaxsc.data.dataset import DatasetError
 
   def log(text):
     print(text, file=sys.stderr)
@@ -164,35 +137,30 @@ def evaluate(argv_rest: list[str]) -> int:
   loaded = _load(columns_in, log)
   if loaded is None:
     return 1
-  protocol = evaluation.protocol_name(_PROTOCOL.value)
-  try:
-    total = len(Dataset(_DATASET.value).split(protocol, _SPLIT.value))
-  except DatasetError as err:
-    log(f"error: --dataset: {err}")
+  found = command.split_views(_DATA, log)
+  if found is None:
     return 1
-  views = len(evaluation.select_views(total, _MAX_VIEWS.value))
-  if not views:
-    log(f"error: --dataset {_DATASET.value}: the {protocol} {_SPLIT.value} "
-        "split holds no view")
-    return 1
+  protocol, total, views = found
   names = column_names([s.method for _, s in loaded],
                        [m.name for m, _ in loaded])
   rows, means, columns = [], {}, {}
   for name, (model, settings) in zip(names, loaded, strict=True):
-    if not _QUIET.value:
+    if not _DATA.quiet.value:
       log(f"{name}: {model.id}, tau {settings.threshold:.3g}, tau_u "
           f"{settings.uncertain_threshold:.3g}, {views} of {total} views")
     with tqdm(total=views, unit="view", file=sys.stderr,
-              disable=_QUIET.value) as bar:
+              disable=_DATA.quiet.value) as bar:
       try:
         column_rows = evaluation.evaluate_views(
-          model, _DATASET.value, protocol=protocol, split=_SPLIT.value,
+          model, _DATA.dataset.value, protocol=protocol,
+          split=_DATA.split.value,
           method=settings.method, threshold=settings.threshold,
           uncertain_threshold=settings.uncertain_threshold,
           resolution=_RESOLUTION.value, multires=_MULTIRES.value,
           chamfer=_CHAMFER.value, chamfer_samples=_CHAMFER_SAMPLES.value,
-          max_views=_MAX_VIEWS.value, batch_size=_BATCH_SIZE.value,
-          augment=_AUGMENT.value, seed=_SEED.value, progress=bar.update)
+          max_views=_DATA.max_views.value,
+          batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
+          seed=_DATA.seed.value, progress=bar.update)
       except DatasetError as err:
         log(f"error: --dataset: {err}")
         return 1
@@ -203,23 +171,23 @@ def evaluate(argv_rest: list[str]) -> int:
                      "threshold": settings.threshold,
                      "uncertain_threshold": settings.uncertain_threshold,
                      "views": len(column_rows)}
-  info = {"dataset": str(pathlib.Path(_DATASET.value).resolve()),
-          "protocol": protocol, "split": _SPLIT.value,
+  info = {"dataset": str(pathlib.Path(_DATA.dataset.value).resolve()),
+          "protocol": protocol, "split": _DATA.split.value,
           "views": f"{views} of {total}",
           "mesh grid": f"{_RESOLUTION.value}^3"
           + (" multiresolution" if _MULTIRES.value else " dense"),
           "chamfer": (f"{_CHAMFER_SAMPLES.value} samples per surface"
                       if _CHAMFER.value else "off"),
-          "inputs": ("Algorithm 1 noise" if _AUGMENT.value else "clean")
-          + f", seed {_SEED.value}"}
-  out = pathlib.Path(_OUTPUT.value)
+          "inputs": ("Algorithm 1 noise" if _DATA.augment.value else "clean")
+          + f", seed {_DATA.seed.value}"}
+  out = pathlib.Path(_DATA.output.value)
   metrics.write_csv(out / "views.csv", rows)
   evaluation.write_text(out / "summary.md", evaluation.summary_markdown(
     means, columns, info))
   evaluation.write_text(out / "summary.json", evaluation.summary_json(
     means, columns, info))
   print(metrics.summary_table(means))
-  if not _QUIET.value:
+  if not _DATA.quiet.value:
     log(f"wrote {out}/views.csv, summary.md, summary.json")
   return 0
 

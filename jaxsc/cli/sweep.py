@@ -38,25 +38,13 @@ from jaxsc.cli import command
 FLAGS = flags.FlagValues()
 
 
-def _define(kind, name, default, text, **kwargs):
-  return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
-                                          flag_values=FLAGS, **kwargs)
-
-
+_define = command.definer(FLAGS)
+_DATA = command.define_split_flags(FLAGS, split="val",
+                                    quiet="errors and the result")
 _MODEL = _define("string", "model", None,
                  "model .npz file (or a committed model name)")
 _METHOD = _define("enum", "method", None, "method; default the model's own",
                   enum_values=["trinary", "gradient", "dropout", "vae"])
-_DATASET = _define("string", "dataset", None, "dataset directory")
-_PROTOCOL = _define("enum", "protocol", "view",
-                    "novel views of training objects, or novel instances",
-                    enum_values=["view", "instance", "novel_view",
-                                 "novel_instance"])
-_SPLIT = _define("enum", "split", "val", "dataset split",
-                 enum_values=["train", "val", "test"])
-_OUTPUT = _define("string", "output", None, "output folder", short_name="o")
-_MAX_VIEWS = _define("integer", "max_views", None,
-                     "sweep at most N views, evenly spread; default all")
 _MAX_QUERIES = _define("integer", "max_queries", 20_000,
                        "labelled query points per view (a random subset); "
                        "0 for all")
@@ -69,11 +57,6 @@ _TAUS_U = _define("list", "taus_u", None,
                   "and vae 0.01..0.4)")
 _WRITE_MODEL = _define("bool", "write_model", False,
                        "store the best pair in the model's <model>.json")
-_BATCH_SIZE = _define("integer", "batch_size", 4, "views per compiled call")
-_AUGMENT = _define("bool", "augment", True,
-                   "Algorithm 1's noise on the inputs, as at evaluation")
-_SEED = _define("integer", "seed", 0, "seed of the inputs and sampling")
-_QUIET = _define("bool", "quiet", False, "print errors and the result only")
 
 PROGRAM = "jaxsc sweep"
 
@@ -96,13 +79,9 @@ def parse_thresholds(values: list[str] | None, name: str
 
 
 def _check_flags() -> None:
-  for flag in (_MODEL, _DATASET, _OUTPUT):
-    if flag.value is None:
-      raise app.UsageError(f"give --{flag.name}", exitcode=2)
-  for flag, low in ((_MAX_VIEWS, 1), (_BATCH_SIZE, 1), (_MAX_QUERIES, 0)):
-    if flag.value is not None and flag.value < low:
-      raise app.UsageError(f"--{flag.name} must be >= {low}, got "
-                           f"{flag.value}", exitcode=2)
+  if _MODEL.value is None:
+    raise app.UsageError("give --model", exitcode=2)
+  command.check_split_flags(_DATA, [(_MAX_QUERIES, 0)])
 
 
 def _percent(value: float) -> str:
@@ -137,7 +116,7 @@ def sweep(argv_rest: list[str]) -> int:
   from tqdm import tqdm
 
   from jaxsc import api, evaluation
-  from jaxsc.data.dataset import Dataset, DatasetError
+  from jaxsc.data.dataset import DatasetError
   from jaxsc.io.errors import InputError
   from jaxsc.uncertainty import thresholds
 
@@ -150,36 +129,30 @@ def sweep(argv_rest: list[str]) -> int:
   except InputError as err:
     log(f"error: {err}")
     return 1
-  protocol = evaluation.protocol_name(_PROTOCOL.value)
-  try:
-    total = len(Dataset(_DATASET.value).split(protocol, _SPLIT.value))
-  except DatasetError as err:
-    log(f"error: --dataset: {err}")
+  found = command.split_views(_DATA, log)
+  if found is None:
     return 1
-  views = len(evaluation.select_views(total, _MAX_VIEWS.value))
-  if not views:
-    log(f"error: --dataset {_DATASET.value}: the {protocol} {_SPLIT.value} "
-        "split holds no view")
-    return 1
+  protocol, total, views = found
   passes = 2 if method == "gradient" else 1
-  if not _QUIET.value:
+  if not _DATA.quiet.value:
     log(f"sweeping {model.id} ({method}) on {views} of {total} "
-        f"{protocol} {_SPLIT.value} views")
+        f"{protocol} {_DATA.split.value} views")
   with tqdm(total=views * passes, unit="view", file=sys.stderr,
-            disable=_QUIET.value) as bar:
+            disable=_DATA.quiet.value) as bar:
     try:
       result = evaluation.sweep_split(
-        model, _DATASET.value, method=method, taus=taus, taus_u=taus_u,
-        protocol=protocol, split=_SPLIT.value, max_views=_MAX_VIEWS.value,
+        model, _DATA.dataset.value, method=method, taus=taus, taus_u=taus_u,
+        protocol=protocol, split=_DATA.split.value,
+        max_views=_DATA.max_views.value,
         max_queries=_MAX_QUERIES.value or None,
-        batch_size=_BATCH_SIZE.value, augment=_AUGMENT.value,
-        seed=_SEED.value, progress=bar.update)
+        batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
+        seed=_DATA.seed.value, progress=bar.update)
     except DatasetError as err:
       log(f"error: --dataset: {err}")
       return 1
     except ValueError as err:
       raise app.UsageError(str(err), exitcode=2) from None
-  out = pathlib.Path(_OUTPUT.value)
+  out = pathlib.Path(_DATA.output.value)
   thresholds.write_sweep_csv(out / "sweep.csv", result.sweep)
   thresholds.plot_sweep(out / "sweep.png", result.sweep)
   if result.gradient_of is not None:
@@ -187,8 +160,8 @@ def sweep(argv_rest: list[str]) -> int:
       thresholds.write_sweep_csv(out / f"sweep_gradient_of_{of}.csv",
                                  variant)
   summary = report(result)
-  tuned_on = {"dataset": str(pathlib.Path(_DATASET.value).resolve()),
-              "protocol": protocol, "split": _SPLIT.value}
+  tuned_on = {"dataset": str(pathlib.Path(_DATA.dataset.value).resolve()),
+              "protocol": protocol, "split": _DATA.split.value}
   evaluation.write_text(out / "sweep.json", json.dumps(
     {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
   tau, tau_u = result.best
@@ -206,9 +179,9 @@ def sweep(argv_rest: list[str]) -> int:
     except OSError as err:
       log(f"error: cannot write {model.path.with_suffix('.json')} ({err})")
       return 1
-    if not _QUIET.value:
+    if not _DATA.quiet.value:
       log(f"stored in {path}")
-  if not _QUIET.value:
+  if not _DATA.quiet.value:
     log(f"wrote {out}/sweep.csv, sweep.png, sweep.json")
   return 0
 
