@@ -517,6 +517,16 @@ class Model:
     batch_size = int(cloud.points.shape[0])
     timings = dict(encoded.timings)
     clock = time.perf_counter()
+    if not settings.multires:
+      # Dense grids want both fields at every point: one network pass.
+      occupied, uncertain = grid.evaluate_grid(
+        lambda p: fields.both(self.params, state, p, reference),
+        resolution=settings.resolution, padding=self.padding,
+        chunk_size=CHUNK_SIZE, batch_size=batch_size)
+      timings["grids"] = time.perf_counter() - clock
+      return RegionGrids(fields, state, reference,
+                         occupied.astype(np.float32),
+                         uncertain.astype(np.float32), timings)
     occupied = self._evaluate(
       lambda p: fields.occupied(self.params, state, p),
       fields.occupied_level, settings, batch_size)
@@ -541,16 +551,12 @@ class Model:
 
   def _evaluate(self, fn, level: float, settings: Settings,
                 batch_size: int) -> np.ndarray:
-    """`(b, r, r, r)` float32 field values, multiresolution or dense."""
-    if settings.multires:
-      return multiresolution.evaluate_multires(
-        fn, level, resolution=settings.resolution,
-        base_resolution=base_resolution(settings.resolution, True),
-        padding=self.padding, chunk_size=CHUNK_SIZE,
-        batch_size=batch_size).values
-    return grid.evaluate_grid(fn, resolution=settings.resolution,
-                              padding=self.padding, chunk_size=CHUNK_SIZE,
-                              batch_size=batch_size).astype(np.float32)
+    """`(b, r, r, r)` float32 field values, refined near `level` only."""
+    return multiresolution.evaluate_multires(
+      fn, level, resolution=settings.resolution,
+      base_resolution=base_resolution(settings.resolution, True),
+      padding=self.padding, chunk_size=CHUNK_SIZE,
+      batch_size=batch_size).values
 
   def _result(self, view: _View, occupied: np.ndarray,
               uncertain: np.ndarray, fields, settings: Settings,

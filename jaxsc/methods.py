@@ -118,6 +118,9 @@ class RegionFields:
       (`point_regions`): trinary logits `(b, c, 3)`; gradient
       `(logits, grad_norm)`; dropout and VAE `(mean_probs, variance)`,
       each `(b, c)`.
+    both: `(params, state, points, reference) -> (occupied, uncertain)`,
+      the two fields from one pass of the network (XLA merges the shared
+      decoder work), for dense grids where both are wanted at every point.
   """
 
   prepare: Callable
@@ -127,6 +130,7 @@ class RegionFields:
   occupied_level: float
   uncertain_level: float
   outputs: Callable
+  both: Callable
 
 
 def region_fields(functions: OccupancyFunctions, method: str, tau: float,
@@ -154,10 +158,15 @@ def region_fields(functions: OccupancyFunctions, method: str, tau: float,
   rule = {"trinary": _trinary_uncertain, "gradient": _gradient_uncertain,
           "dropout": _variance_uncertain, "vae": _variance_uncertain}[method]
   uncertain = rule(outputs, tau, tau_u, levels[1])
+
+  def both(params, state, points, reference):
+    return (occupied(params, state, points),
+            uncertain(params, state, points, reference))
+
   return RegionFields(prepare=prepare, occupied=occupied,
                       uncertain=jax.jit(uncertain), statistic=statistic,
                       occupied_level=levels[0], uncertain_level=levels[1],
-                      outputs=jitted_outputs)
+                      outputs=jitted_outputs, both=jax.jit(both))
 
 
 def point_regions(method: str, outputs, tau: float, tau_u: float,

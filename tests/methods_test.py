@@ -95,6 +95,10 @@ def test_fields_are_the_rules(inputs, method, tau, tau_u):
   for mask in expected:
     assert 0.01 < np.mean(mask) < 0.99
   assert (fields.statistic is None) == (method == "trinary")
+  # Dense grids take both fields from one pass: the same values.
+  both = fields.both(_PARAMS, state, points, reference)
+  np.testing.assert_allclose(both[0], occupied, rtol=1e-6, atol=1e-6)
+  np.testing.assert_allclose(both[1], uncertain, rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("method,arch,classes,ok", [
