@@ -7,7 +7,8 @@ occupied and uncertain regions, meshes included, compiled functions warm.
 `complete_process_s`: a new `jaxsc complete` process on one PLY: imports,
 model load, compilation, completion and all five output files.
 
-The model is the committed trinary one when installed, else the paper's
+The model is chosen as in `bm_meshing.bench_model`: `$JAXSC_BENCH_MODEL`
+(a file or "paper"), else the committed trinary one, else the paper's
 architecture (grid 32, 3 classes) with random weights: speed does not
 depend on the weights, though the refined surface area does a little.
 """
@@ -23,27 +24,15 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
+import bm_meshing  # noqa: E402
 import common  # noqa: E402
 import completion_helpers  # noqa: E402
 
-from jaxsc import api  # noqa: E402
 from jaxsc.data import augment  # noqa: E402
 from jaxsc.io import clouds  # noqa: E402
 
 RESOLUTION = 128
 BATCH = 16
-
-
-def _model(folder: str):
-  """The committed trinary model, or the paper architecture, random."""
-  if (api.ASSET_DIR / "trinary.npz").is_file():
-    return api.load_model("trinary"), "committed trinary"
-  path = os.path.join(folder, "paper_trinary.npz")
-  config = dict(arch="conv_onet_grid", num_classes=3, padding=1.5,
-                grid_resolution=32, decoder="mugs")
-  completion_helpers.write_random_model(path, config,
-                                        metadata={"num_points": 3000})
-  return api.load_model(path), "paper architecture, random weights"
 
 
 def _views(count: int) -> list[dict]:
@@ -72,7 +61,7 @@ def _process_seconds(model, points, folder: str) -> float:
 
 def run() -> list[dict]:
   with tempfile.TemporaryDirectory() as folder:
-    model, weights = _model(folder)
+    model, weights = bm_meshing.bench_model(folder)
     items = _views(BATCH)
     config = {"resolution": RESOLUTION, "multires": True,
               "method": model.default_method, "model": weights,

@@ -18,10 +18,10 @@ the rule's reference statistic, both fields on the grid, marching cubes and
 the component filter, uncertain region included (`Model.region_grids`,
 `api.region_meshes`). `dense128_s` and `multires128_s` complete one shape;
 `complete_shapes_per_s_b{1,4,16}` are shapes per second through the batched
-path (multiresolution). The model is `--model`, else `$JAXSC_BENCH_MODEL`,
-else the committed trinary model, else the paper's trinary architecture
-with random weights (speed hardly depends on the weights); each record's
-config names the one used.
+path (multiresolution). The model is `--model`, else `$JAXSC_BENCH_MODEL`
+(a file, or "paper"), else the committed trinary model, else (or for
+"paper") the paper's grid32 trinary architecture with random weights (speed
+hardly depends on the weights); each record's config names the one used.
 """
 
 from __future__ import annotations
@@ -158,13 +158,18 @@ def run_analytic(make_field=make_analytic_field, *, resolution: int = 128,
 
 
 def bench_model(folder: str, path: str | None = None):
-  """The model to time and how the records name it (module docstring)."""
+  """The model to time and how the records name it (module docstring).
+
+  `path` (else `$JAXSC_BENCH_MODEL`) is a model file, or "paper" for the
+  paper's grid32 trinary architecture with random weights, the model
+  PyTorch's figures are for.
+  """
   from jaxsc import api
 
   path = path or os.environ.get(MODEL_ENV)
-  if path:
+  if path and path != "paper":
     return api.load_model(path), f"{path} ({MODEL_ENV} or --model)"
-  if (api.ASSET_DIR / "trinary.npz").is_file():
+  if path != "paper" and (api.ASSET_DIR / "trinary.npz").is_file():
     return api.load_model("trinary"), "committed trinary"
   import completion_helpers
 
