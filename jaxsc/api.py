@@ -40,7 +40,7 @@ from jaxsc import methods, preprocess
 from jaxsc.geometry import cameras, frames
 from jaxsc.io import capture as capture_lib
 from jaxsc.io.errors import InputError
-from jaxsc.meshing import components, grid, marching, multiresolution
+from jaxsc.meshing import chunks, components, grid, marching, multiresolution
 from jaxsc.result import CompletionResult, grid_bounds, voxel_centres
 from jaxsc.types import PointCloud
 
@@ -527,14 +527,26 @@ class Model:
       return RegionGrids(fields, state, reference,
                          occupied.astype(np.float32),
                          uncertain.astype(np.float32), timings)
+    # Both fields start from the same coarse lattice: one network pass.
+    points = multiresolution.base_points(
+      settings.resolution, base_resolution(settings.resolution, True),
+      self.padding)
+    n = points.shape[0]
+    base = chunks.query_in_chunks(
+      lambda p: fields.both(self.params, state, p, reference),
+      np.broadcast_to(points.reshape(1, -1, 3), (batch_size, n**3, 3)),
+      CHUNK_SIZE)
+    base = [v.reshape(batch_size, n, n, n) for v in base]
+    timings["base_grid"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     occupied = self._evaluate(
       lambda p: fields.occupied(self.params, state, p),
-      fields.occupied_level, settings, batch_size)
+      fields.occupied_level, settings, batch_size, base[0])
     timings["occupied_grid"] = time.perf_counter() - clock
     clock = time.perf_counter()
     uncertain = self._evaluate(
       lambda p: fields.uncertain(self.params, state, p, reference),
-      fields.uncertain_level, settings, batch_size)
+      fields.uncertain_level, settings, batch_size, base[1])
     timings["uncertain_grid"] = time.perf_counter() - clock
     return RegionGrids(fields, state, reference, occupied, uncertain,
                        timings)
@@ -550,13 +562,14 @@ class Model:
     return values.reshape(batch_size, -1).mean(axis=1, keepdims=True)
 
   def _evaluate(self, fn, level: float, settings: Settings,
-                batch_size: int) -> np.ndarray:
-    """`(b, r, r, r)` float32 field values, refined near `level` only."""
+                batch_size: int, base_values: np.ndarray) -> np.ndarray:
+    """`(b, r, r, r)` float32 field values, refined near `level` only,
+    from the field's values on the base lattice."""
     return multiresolution.evaluate_multires(
       fn, level, resolution=settings.resolution,
       base_resolution=base_resolution(settings.resolution, True),
-      padding=self.padding, chunk_size=CHUNK_SIZE,
-      batch_size=batch_size).values
+      padding=self.padding, chunk_size=CHUNK_SIZE, batch_size=batch_size,
+      base_values=base_values).values
 
   def _result(self, view: _View, occupied: np.ndarray,
               uncertain: np.ndarray, fields, settings: Settings,

@@ -146,11 +146,30 @@ def _check_levels(resolution: int, base_resolution: int) -> int:
   return stride
 
 
+def base_points(resolution: int = 128, base_resolution: int = 32,
+                padding: float = 1.5) -> np.ndarray:
+  """The first level's lattice points, `(n, n, n, 3)` float32, `n` about
+  `base_resolution + 1`: what `evaluate_multires` evaluates first.
+
+  Several fields refined from the same coarse values (a method's occupied
+  and uncertain fields) can evaluate them in one pass and hand them to
+  `evaluate_multires` as `base_values`.
+  """
+  stride = _check_levels(resolution, base_resolution)
+  lattice = _lattice(resolution, stride)
+  ijk = np.stack(np.meshgrid(lattice, lattice, lattice, indexing="ij"),
+                 axis=-1)
+  return VoxelGrid(resolution, padding).index_to_points(ijk).astype(
+    np.float32)
+
+
 def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
                       base_resolution: int = 32, padding: float = 1.5,
                       chunk_size: int = 16384,
                       batch_size: int | None = None,
-                      dilation: int = 1) -> MultiresGrid:
+                      dilation: int = 1,
+                      base_values: np.ndarray | None = None
+                      ) -> MultiresGrid:
   """Evaluates a scalar field on the fine grid, densely only near a level.
 
   Args:
@@ -166,6 +185,8 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
     batch_size: number of shapes `b`, or None for an unbatched `fn`.
     dilation: rings of neighbour cells refined around crossed cells; 1
       catches surfaces that cross a cell's faces between its corners.
+    base_values: `fn` at `base_points(...)`, `(n, n, n)` (or `(b, n, n, n)`
+      with `batch_size`), if already computed; else `fn` evaluates them.
 
   Returns:
     A `MultiresGrid` on the `VoxelGrid(resolution, padding)` centres.
@@ -183,10 +204,17 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
   b = 1 if batch_size is None else batch_size
   lattice = _lattice(resolution, stride)
   shape = (b,) + (len(lattice),) * 3
-  values = np.zeros(shape, np.float32)
   evaluated = np.ones(shape, bool)
-  _evaluate_points(fn, grid, evaluated, lattice, values, chunk_size,
-                   batch_size is not None)
+  if base_values is None:
+    values = np.zeros(shape, np.float32)
+    _evaluate_points(fn, grid, evaluated, lattice, values, chunk_size,
+                     batch_size is not None)
+  else:
+    values = np.asarray(base_values, np.float32)
+    if values.shape != shape[batch_size is None:]:
+      raise ValueError(f"base_values must have shape "
+                       f"{shape[batch_size is None:]}, got {values.shape}")
+    values = values.reshape(shape).copy()
   while stride > 1:
     opened = _straddling(values >= level)
     if dilation:

@@ -59,6 +59,24 @@ class MultiresTest(absltest.TestCase):
     # Interpolated values keep the dense grid's side of the level.
     np.testing.assert_array_equal(self.multi.values >= 0, self.dense >= 0)
 
+  def test_given_base_values_give_the_same_grid(self):
+    points = multiresolution.base_points(128, 32)
+    self.assertEqual(points.shape, (33, 33, 33, 3))
+    base = np.asarray(_sphere(points.reshape(-1, 3))).reshape(33, 33, 33)
+    calls, fn = [], type(self).fn
+    multi = multiresolution.evaluate_multires(
+      lambda p: calls.append(p.shape) or fn(p), 0.0, chunk_size=16384,
+      base_values=base)
+    np.testing.assert_array_equal(multi.values, self.multi.values)
+    np.testing.assert_array_equal(multi.evaluated, self.multi.evaluated)
+    # The base level (33^3 points, 3 chunks) was not evaluated again.
+    without = []
+    multiresolution.evaluate_multires(
+      lambda p: without.append(p.shape) or fn(p), 0.0, chunk_size=16384)
+    self.assertEqual(len(without) - len(calls), 3)
+    with self.assertRaisesRegex(ValueError, "base_values must have shape"):
+      multiresolution.evaluate_multires(fn, 0.0, base_values=base[1:])
+
   def test_one_compilation_for_all_levels(self):
     self.assertEqual(self.traces, [(16384, 3)])
 
