@@ -88,7 +88,9 @@ class LoopTest(absltest.TestCase):
     self.addCleanup(setattr, inputs, "train_iterator", self.original_iterator)
 
   def test_tiny_config_overfits_its_shapes(self):
-    config = config_lib.load_config(_TINY)
+    # One device: the suite forces 4 CPU devices onto 2 cores, which only
+    # slows a run whose data parallelism is tested apart (parallel_test).
+    config = config_lib.load_config(_TINY, {"num_devices": 1})
     workdir = self._workdir()
     loop.train_and_evaluate(config, workdir)
     val = [r for r in logs.read_metrics(workdir) if r["split"] == "val"]
