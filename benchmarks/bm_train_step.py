@@ -1,5 +1,8 @@
 """Training step time: the paper's grid32 ConvONet and the CPU default.
 
+The CPU default is `cpu_fast.py`, the committed models' recipe (3 x 32^2
+planes, batch 8); `cpu_binary.py` (3 x 64^2, batch 16) is timed beside it.
+
 One jitted, donated AdamW step (forward, backward, update) at
 `b x 3000` input points and `b x 2048` query points, on synthetic shapes.
 PyTorch's ConvONet grid32 step at batch 32 takes 20.4 s on this project's
@@ -72,6 +75,11 @@ def _paper_config(arch: str, batch_size: int):
                                 overrides)
 
 
+def _config(name: str):
+  return config_lib.load_config(os.path.join(_CONFIGS, name),
+                                {"data.source": "synthetic"})
+
+
 def _time_case(name: str, config, iters: int) -> list[dict]:
   run_step, num_params = make_step(config)
   compile_s = common.time_first_call(run_step)
@@ -93,9 +101,11 @@ def run(sweep: bool = False) -> list[dict]:
   grid32/3plane x batch sweep if `sweep`)."""
   records = _time_case("train_step_grid32_b32",
                        _paper_config("conv_onet_grid", 32), iters=3)
-  default = config_lib.load_config(os.path.join(_CONFIGS, "cpu_binary.py"),
-                                   {"data.source": "synthetic"})
-  out = _time_case("train_step_default", default, iters=5)
+  # The CPU default is the committed models' recipe; cpu_binary.py (3 x 64^2
+  # planes, batch 16) is the larger tri-plane model beside it.
+  records += _time_case("train_step_3plane64_b16", _config("cpu_binary.py"),
+                        iters=3)
+  out = _time_case("train_step_default", _config("cpu_fast.py"), iters=5)
   records += [r for r in out if not r["name"].endswith("steps_per_s")]
   per_s = next(r for r in out if r["name"].endswith("steps_per_s"))
   records.append({**per_s, "name": "train_steps_per_s_default"})

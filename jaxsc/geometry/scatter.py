@@ -41,11 +41,19 @@ def count_points(index: jax.Array, mask: jax.Array, cells: int) -> jax.Array:
   Returns:
     `(b, cells)` float32 counts.
   """
+  ones = jnp.ones((*index.shape, 1), jnp.float32)
+  return _reduce_cells(jax.ops.segment_sum, ones, index, mask, cells)[..., 0]
+
+
+def _reduce_cells(reduce, values: jax.Array, index: jax.Array,
+                  mask: jax.Array, cells: int) -> jax.Array:
+  """`(b, cells, c)` segment reduction of `(b, n, c)` values by cell; padded
+  points go to a spill segment that is dropped."""
+  _check_values(values, index)
+  b, _, c = values.shape
   segment = _segments(index, mask, cells)
-  b = index.shape[0]
-  ones = jnp.ones(segment.shape, jnp.float32)
-  counts = jax.ops.segment_sum(ones, segment, num_segments=b * cells + 1)
-  return counts[:-1].reshape(b, cells)
+  out = reduce(values.reshape(-1, c), segment, num_segments=b * cells + 1)
+  return out[:-1].reshape(b, cells, c)
 
 
 def scatter_mean(values: jax.Array, index: jax.Array, mask: jax.Array,
@@ -61,13 +69,8 @@ def scatter_mean(values: jax.Array, index: jax.Array, mask: jax.Array,
   Returns:
     `(b, cells, c)` cell means.
   """
-  _check_values(values, index)
-  b, _, c = values.shape
-  segment = _segments(index, mask, cells)
-  total = jax.ops.segment_sum(values.reshape(-1, c), segment,
-                              num_segments=b * cells + 1)
+  total = _reduce_cells(jax.ops.segment_sum, values, index, mask, cells)
   counts = count_points(index, mask, cells)
-  total = total[:-1].reshape(b, cells, c)
   return total / jnp.maximum(counts, 1.0)[..., None]
 
 
@@ -84,12 +87,7 @@ def scatter_max(values: jax.Array, index: jax.Array, mask: jax.Array,
   Returns:
     `(b, cells, c)` cell maxima.
   """
-  _check_values(values, index)
-  b, _, c = values.shape
-  segment = _segments(index, mask, cells)
-  top = jax.ops.segment_max(values.reshape(-1, c), segment,
-                            num_segments=b * cells + 1)
-  top = top[:-1].reshape(b, cells, c)
+  top = _reduce_cells(jax.ops.segment_max, values, index, mask, cells)
   # segment_max leaves -inf in empty cells; 0 keeps every value finite.
   return jnp.where(jnp.isneginf(top), 0.0, top)
 
