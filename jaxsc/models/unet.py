@@ -21,6 +21,24 @@ def _groups(channels: int, groups: int) -> int:
   return 1 if channels < groups else groups
 
 
+def _u_pass(x: jax.Array, downs, ups, merge) -> jax.Array:
+  """The U: `downs[i]` after a 2x max-pool (not the first), then
+  `merge(ups[j], skip, x)` from the deepest skip up; spatial sizes must
+  halve evenly `len(downs) - 1` times."""
+  if x.shape[1] % 2 ** (len(downs) - 1):
+    raise ValueError(f"resolution {x.shape[1]} is not divisible by "
+                     f"{2 ** (len(downs) - 1)}")
+  skips = []
+  for level, down in enumerate(downs):
+    if level:
+      x = layers.max_pool2(x)
+    x = down(x)
+    skips.append(x)
+  for up, skip in zip(ups, skips[-2::-1], strict=True):
+    x = merge(up, skip, x)
+  return x
+
+
 class _NormConv(nnx.Module):
   """GroupNorm -> 3x3x3 conv without bias -> ReLU ("gcr")."""
 
@@ -83,18 +101,9 @@ class UNet3D(nnx.Module):
 
   def __call__(self, x: jax.Array) -> jax.Array:
     """`(b, r, r, r, in)` -> `(b, r, r, r, out)`."""
-    if x.shape[1] % 2 ** (self.levels - 1):
-      raise ValueError(f"resolution {x.shape[1]} is not divisible by "
-                       f"{2 ** (self.levels - 1)}")
-    skips = []
-    for level, encoder in enumerate(self.encoders):
-      if level:
-        x = layers.max_pool2(x)
-      x = encoder(x)
-      skips.append(x)
-    for decoder, skip in zip(self.decoders, skips[-2::-1], strict=True):
-      x = decoder(jnp.concatenate([skip, layers.upsample2_linear(x)], -1))
-    return self.final(x)
+    def merge(decoder, skip, x):
+      return decoder(jnp.concatenate([skip, layers.upsample2_linear(x)], -1))
+    return self.final(_u_pass(x, self.encoders, self.decoders, merge))
 
 
 class ConvTranspose2x2(nnx.Module):
@@ -180,15 +189,5 @@ class UNet2D(nnx.Module):
 
   def __call__(self, x: jax.Array) -> jax.Array:
     """`(b, r, r, in)` -> `(b, r, r, out)`."""
-    if x.shape[1] % 2 ** (self.depth - 1):
-      raise ValueError(f"resolution {x.shape[1]} is not divisible by "
-                       f"{2 ** (self.depth - 1)}")
-    skips = []
-    for level, down in enumerate(self.downs):
-      if level:
-        x = layers.max_pool2(x)
-      x = down(x)
-      skips.append(x)
-    for up, skip in zip(self.ups, skips[-2::-1], strict=True):
-      x = up(skip, x)
-    return self.final(x)
+    return self.final(_u_pass(x, self.downs, self.ups,
+                              lambda up, skip, x: up(skip, x)))
