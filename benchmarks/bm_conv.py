@@ -33,8 +33,10 @@ def _lax_conv(x, kernel):
 
 
 METHODS = {
-  "f4": lambda x, k: layers._conv_winograd(x, k, layers._F4),
-  "f2": lambda x, k: layers._conv_winograd(x, k, layers._F2),
+  "f4": layers._CONV_F4,
+  "f2": layers._CONV_F2,
+  # The same forward, differentiated by autodiff instead of its own VJP.
+  "f4_autodiff": lambda x, k: layers._winograd_forward(x, k, layers._F4),
   "lax": _lax_conv,
 }
 

@@ -193,8 +193,23 @@ def _winograd_output(y: jax.Array, d: int, w: _Winograd) -> jax.Array:
                    + (y.shape[-1],))
 
 
-def _conv_winograd(x: jax.Array, kernel: jax.Array,
-                   w: _Winograd) -> jax.Array:
+def _winograd_kernel(kernel: jax.Array, w: _Winograd) -> jax.Array:
+  """`G g G^T` of a `(3,) * d + (c, o)` kernel: `(a^d, c, o)`, frequency
+  axes in the order of `_winograd_input`'s (last spatial first)."""
+  d = kernel.ndim - 2
+  a = w.bt.shape[0]
+  c, o = kernel.shape[-2:]
+  u = kernel
+  g = jnp.asarray(w.g, kernel.dtype)
+  for _ in range(d):
+    u = jnp.tensordot(g, u, axes=([1], [d - 1]))
+  # u is (f_0, ..., f_{d-1}, c, o); v's frequency axes run the other way.
+  u = u.transpose(tuple(range(d - 1, -1, -1)) + (d, d + 1))
+  return u.reshape(a**d, c, o)
+
+
+def _winograd_forward(x: jax.Array, kernel: jax.Array,
+                      w: _Winograd) -> jax.Array:
   """Winograd F(m^d, 3^d) convolution of inputs with sizes divisible by m."""
   d = x.ndim - 2
   a = w.bt.shape[0]
@@ -202,15 +217,63 @@ def _conv_winograd(x: jax.Array, kernel: jax.Array,
   tiles = tuple(n // w.m for n in x.shape[1:-1])
   xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
   v = _winograd_input(xp, tiles, w).reshape(a**d, -1, c)
-  u = kernel
-  g = jnp.asarray(w.g, kernel.dtype)
-  for _ in range(d):
-    u = jnp.tensordot(g, u, axes=([1], [d - 1]))
-  # u is (f_0, ..., f_{d-1}, c, o); v's frequency axes run the other way.
-  u = u.transpose(tuple(range(d - 1, -1, -1)) + (d, d + 1))
-  y = jnp.einsum("fnc,fco->fno", v, u.reshape(a**d, c, o))
+  y = jnp.einsum("fnc,fco->fno", v, _winograd_kernel(kernel, w))
   return _winograd_output(y.reshape((a,) * d + (x.shape[0],) + tiles + (o,)),
                           d, w)
+
+
+def _winograd_kernel_grad(x: jax.Array, dy: jax.Array, kernel_shape,
+                          w: _Winograd) -> jax.Array:
+  """d(loss)/d(kernel) from `dy = d(loss)/d(output)`, in the Winograd
+  domain: the output and kernel transforms transposed, the input transform
+  recomputed, one batched matmul per frequency."""
+  d = x.ndim - 2
+  a = w.bt.shape[0]
+  c, o = kernel_shape[-2:]
+  tiles = tuple(n // w.m for n in x.shape[1:-1])
+  xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
+  v = _winograd_input(xp, tiles, w).reshape(a**d, -1, c)
+  y_shape = jax.ShapeDtypeStruct((a,) * d + (x.shape[0],) + tiles + (o,),
+                                 dy.dtype)
+  (dy_hat,) = jax.linear_transpose(
+    lambda y: _winograd_output(y, d, w), y_shape)(dy)
+  du = jnp.einsum("fnc,fno->fco", v, dy_hat.reshape(a**d, -1, o))
+  (dk,) = jax.linear_transpose(
+    lambda k: _winograd_kernel(k, w),
+    jax.ShapeDtypeStruct(kernel_shape, dy.dtype))(du)
+  return dk
+
+
+def _winograd_conv(w: _Winograd):
+  """The F(m, 3) convolution with its own backward pass.
+
+  Autodiff of the forward would transpose the strided tile gathers of the
+  input transform into scatters; instead the input gradient is the same
+  Winograd convolution of `dy` with the flipped, transposed kernel, and
+  the kernel gradient one matmul per frequency (benchmarks/bm_conv.py).
+  """
+
+  @jax.custom_vjp
+  def conv(x, kernel):
+    return _winograd_forward(x, kernel, w)
+
+  def forward(x, kernel):
+    return _winograd_forward(x, kernel, w), (x, kernel)
+
+  def backward(residuals, dy):
+    x, kernel = residuals
+    d = x.ndim - 2
+    flipped = jnp.flip(kernel, axis=tuple(range(d))).swapaxes(-1, -2)
+    return (conv(dy, flipped),
+            _winograd_kernel_grad(x, dy, kernel.shape, w).astype(
+              kernel.dtype))
+
+  conv.defvjp(forward, backward)
+  return conv
+
+
+_CONV_F2 = _winograd_conv(_F2)
+_CONV_F4 = _winograd_conv(_F4)
 
 
 def _conv_taps(x: jax.Array, kernel: jax.Array) -> jax.Array:
@@ -240,10 +303,11 @@ def conv_same(x: jax.Array, kernel: jax.Array) -> jax.Array:
   F(4, 3) per axis (8x fewer products in 3-D than direct convolution,
   float32 errors ~3e-5 of the output's scale); other even sizes F(2, 3)
   (3.4x fewer, ~5e-7); odd sizes one matmul over taps (`_conv_taps`). On
-  XLA CPU (2-core Zen) a 32-channel 32^3 conv takes 19 ms with F(4, 3), 43
-  with F(2, 3) and 139 with `lax.conv_general_dilated`; its gradient 78,
-  151 and more; F(4, 3) loses only at 8^3, where a tile covers half the
-  volume (benchmarks/bm_conv.py).
+  XLA CPU (2-core Zen) a 32-channel 32^3 conv takes 16 ms with F(4, 3), 40
+  with F(2, 3) and 89 with `lax.conv_general_dilated`; F(4, 3) loses only
+  at 8^3, where a tile covers half the volume. The Winograd paths carry
+  their own backward pass (`_winograd_conv`), 1.5x faster than autodiff of
+  the forward and 4.3x faster than lax's gradient (benchmarks/bm_conv.py).
 
   Args:
     x: `(b, *spatial, c)` with d = 2 or 3 spatial axes.
@@ -259,9 +323,9 @@ def conv_same(x: jax.Array, kernel: jax.Array) -> jax.Array:
     raise ValueError(f"kernel {kernel.shape} does not fit x {x.shape}")
   spatial = x.shape[1:-1]
   if all(n % 4 == 0 and n >= 16 for n in spatial):
-    return _conv_winograd(x, kernel, _F4)
+    return _CONV_F4(x, kernel)
   if all(n % 2 == 0 for n in spatial):
-    return _conv_winograd(x, kernel, _F2)
+    return _CONV_F2(x, kernel)
   return _conv_taps(x, kernel)
 
 

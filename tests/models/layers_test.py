@@ -53,28 +53,33 @@ def test_conv_same_matches_numpy(d, c, o, size):
   assert error < 1e-4
 
 
-@pytest.mark.parametrize("size", [16, 8])
-def test_conv_same_gradient_matches_lax(size):
-  # The U-Net trains through the Winograd transforms: their autodiff must
-  # be the convolution's gradient.
+@pytest.mark.parametrize("d,size", [(3, 16), (3, 8), (2, 32), (2, 12)])
+def test_conv_same_gradient_matches_lax(d, size):
+  # The U-Nets train through the Winograd convolutions' own backward pass
+  # (flipped-kernel convolution, transposed transforms): it must be the
+  # convolution's gradient, for F(4, 3) (16, 32) and F(2, 3) (8, 12).
   rng = np.random.default_rng(3)
-  x = jnp.asarray(rng.standard_normal((1,) + (size,) * 3 + (3,)),
+  x = jnp.asarray(rng.standard_normal((2,) + (size,) * d + (3,)),
                   jnp.float32)
-  kernel = jnp.asarray(rng.standard_normal((3, 3, 3, 3, 4)), jnp.float32)
-  target = jnp.asarray(rng.standard_normal((1,) + (size,) * 3 + (4,)),
+  kernel = jnp.asarray(rng.standard_normal((3,) * d + (3, 4)), jnp.float32)
+  target = jnp.asarray(rng.standard_normal((2,) + (size,) * d + (4,)),
                        jnp.float32)
 
   def loss(conv, x, kernel):
     return jnp.sum((conv(x, kernel) - target) ** 2)
 
   def lax_conv(x, kernel):
+    spec = "NDHWC"[:1] + "DHW"[3 - d:] + "C"
     return jax.lax.conv_general_dilated(
-      x, kernel, (1, 1, 1), "SAME",
-      dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest")
+      x, kernel, (1,) * d, "SAME",
+      dimension_numbers=(spec, spec[1:-1] + "IO", spec),
+      precision="highest")
 
-  got = jax.grad(lambda *a: loss(layers.conv_same, *a), (0, 1))(x, kernel)
+  got = jax.jit(jax.grad(lambda *a: loss(layers.conv_same, *a), (0, 1)))(
+    x, kernel)
   want = jax.grad(lambda *a: loss(lax_conv, *a), (0, 1))(x, kernel)
   for g, w in zip(got, want, strict=True):
+    assert g.shape == w.shape and g.dtype == w.dtype
     assert np.max(np.abs(g - w)) < 1e-4 * np.max(np.abs(w))
 
 
