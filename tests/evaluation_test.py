@@ -1,4 +1,5 @@
-"""Tests of jaxsc.evaluation: per-view metrics, Chamfer, threshold sweeps.
+"""Tests of jaxsc.evaluation and jaxsc.sweeps: per-view metrics, Chamfer,
+threshold sweeps.
 
 A tiny dataset (2 mugs x 4 views, every view from the side hiding the
 handle, so most carry an uncertain region) and tiny random-weight ConvONets.
@@ -19,7 +20,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import completion_helpers  # noqa: E402
 
 import jaxsc  # noqa: E402
-from jaxsc import api, evaluation, methods, metrics  # noqa: E402
+from jaxsc import api, evaluation, methods, metrics, sweeps  # noqa: E402
 from jaxsc.data import generation, pipeline, queries  # noqa: E402
 from jaxsc.data.dataset import DatasetConfig  # noqa: E402
 from jaxsc.meshing import marching  # noqa: E402
@@ -176,14 +177,14 @@ def _quantile_grid(values, qs):
 
 
 def test_sweep_matches_the_evaluation_at_every_pair(binary, root):
-  outputs = evaluation.collect_outputs(binary, root, split="test",
+  outputs = sweeps.collect_outputs(binary, root, split="test",
                                        batch_size=2)
   assert outputs.method == "gradient" and outputs.gradient_of == "logit"
   real = np.arange(outputs.labels.shape[1])[None] < outputs.counts[:, None]
   scores = outputs.scores()
   taus = _quantile_grid(scores[real], (0.6, 0.9))
   taus_u = _quantile_grid(scores[real], (0.2, 0.4))
-  sweep = evaluation.sweep_outputs(outputs, taus, taus_u)
+  sweep = sweeps.sweep_outputs(outputs, taus, taus_u)
   assert len(taus) == len(taus_u) == 2
   for i, j in ((0, 0), (1, 1)):
     tau, tau_u = taus[i], taus_u[j]
@@ -201,7 +202,7 @@ def test_sweep_matches_the_evaluation_at_every_pair(binary, root):
 
 
 def test_trinary_sweep_applies_the_trinary_rule(trinary, root):
-  outputs = evaluation.collect_outputs(trinary, root, split="test",
+  outputs = sweeps.collect_outputs(trinary, root, split="test",
                                        batch_size=2)
   elements = _elements(trinary, root)
   for v, element in enumerate(elements):
@@ -214,7 +215,7 @@ def test_trinary_sweep_applies_the_trinary_rule(trinary, root):
       rule = rules.trinary_rule(logits, tau=tau, tau_u=tau_u).uncertain
       assert (fast != rule).mean() < 1e-3
       assert not outputs.uncertain(tau, tau_u)[v, count:].any()
-  sweep = evaluation.sweep_outputs(outputs, taus=(0.3, 0.6),
+  sweep = sweeps.sweep_outputs(outputs, taus=(0.3, 0.6),
                                    taus_u=(0.2, 0.5, 0.7))
   # The trinary thresholds are independent: every pair is evaluated.
   assert not np.isnan(sweep.uncertain_iou).all(axis=0).any()
@@ -223,20 +224,20 @@ def test_trinary_sweep_applies_the_trinary_rule(trinary, root):
 def test_gradient_sweep_keeps_the_better_gradient_and_stores_it(binary,
                                                                root):
   taus, taus_u = (0.3, 0.5, 0.7), (0.05, 0.2, 0.5)
-  result = evaluation.sweep_split(binary, root, split="test", taus=taus,
+  result = sweeps.sweep_split(binary, root, split="test", taus=taus,
                                   taus_u=taus_u, batch_size=2)
   assert set(result.sweeps) == {"logit", "prob"}
   logit, prob = result.sweeps["logit"], result.sweeps["prob"]
   np.testing.assert_array_equal(logit.occupied_iou, prob.occupied_iou)
   # Pairs with tau_u >= tau are not the gradient rule's.
   assert np.isnan(logit.uncertain_iou[0, 2])
-  ious = {of: evaluation.best_uncertain_iou(s)
+  ious = {of: sweeps.best_uncertain_iou(s)
           for of, s in result.sweeps.items()}
   better = "prob" if ious["prob"] > ious["logit"] else "logit"
   assert result.gradient_of == better and result.sweep is result.sweeps[
     better]
   assert result.num_views == 2
-  path = evaluation.store_thresholds(binary, result, {"split": "test"})
+  path = sweeps.store_thresholds(binary, result, {"split": "test"})
   data = json.loads(path.read_text())
   assert data["note"] == "kept" and data["num_points"] == 256
   assert data["gradient_of"] == better
@@ -249,12 +250,12 @@ def test_gradient_sweep_keeps_the_better_gradient_and_stores_it(binary,
 
 
 def test_variance_sweep_refuses_a_band_above_one_half():
-  outputs = evaluation.PointOutputs(
+  outputs = sweeps.PointOutputs(
     "dropout", np.zeros((1, 4), np.uint8), np.zeros((1, 4), np.float32),
     np.zeros((1, 4), np.float32), np.zeros((1, 1), np.float32),
     np.array([4]))
   with pytest.raises(ValueError, match="below 0.5"):
-    evaluation.sweep_outputs(outputs, taus=(0.6, 0.8), taus_u=(0.2, 0.55))
+    sweeps.sweep_outputs(outputs, taus=(0.6, 0.8), taus_u=(0.2, 0.55))
 
 
 def test_region_meshes_is_the_complete_path(trinary, root):

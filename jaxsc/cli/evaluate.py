@@ -127,7 +127,7 @@ def evaluate(argv_rest: list[str]) -> int:
   _check_flags()
   from tqdm import tqdm
 
-  from jaxsc import evaluation, metrics
+  from jaxsc import atomic, evaluation, metrics
   from jaxsc.data.dataset import DatasetError
 
   def log(text):
@@ -182,9 +182,9 @@ def evaluate(argv_rest: list[str]) -> int:
           + f", seed {_DATA.seed.value}"}
   out = pathlib.Path(_DATA.output.value)
   metrics.write_csv(out / "views.csv", rows)
-  evaluation.write_text(out / "summary.md", evaluation.summary_markdown(
+  atomic.write_text(out / "summary.md", evaluation.summary_markdown(
     means, columns, info))
-  evaluation.write_text(out / "summary.json", evaluation.summary_json(
+  atomic.write_text(out / "summary.json", evaluation.summary_json(
     means, columns, info))
   print(metrics.summary_table(means))
   if not _DATA.quiet.value:

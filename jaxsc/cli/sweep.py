@@ -90,7 +90,7 @@ def _percent(value: float) -> str:
 
 def report(result) -> dict:
   """The best pair and its IoUs, per `gradient_of` variant too."""
-  from jaxsc import evaluation
+  from jaxsc import evaluation, sweeps
 
   finite = evaluation.finite_or_none
   tau, tau_u = result.best
@@ -101,7 +101,7 @@ def report(result) -> dict:
   if result.gradient_of is not None:
     out["gradient_of"] = result.gradient_of
     out["uncertain_iou_by_gradient_of"] = {
-      of: finite(evaluation.best_uncertain_iou(s))
+      of: finite(sweeps.best_uncertain_iou(s))
       for of, s in result.sweeps.items()}
   return out
 
@@ -115,7 +115,7 @@ def sweep(argv_rest: list[str]) -> int:
   taus_u = parse_thresholds(_TAUS_U.value, "taus_u")
   from tqdm import tqdm
 
-  from jaxsc import api, evaluation
+  from jaxsc import api, atomic, sweeps
   from jaxsc.data.dataset import DatasetError
   from jaxsc.io.errors import InputError
   from jaxsc.uncertainty import thresholds
@@ -140,7 +140,7 @@ def sweep(argv_rest: list[str]) -> int:
   with tqdm(total=views * passes, unit="view", file=sys.stderr,
             disable=_DATA.quiet.value) as bar:
     try:
-      result = evaluation.sweep_split(
+      result = sweeps.sweep_split(
         model, _DATA.dataset.value, method=method, taus=taus, taus_u=taus_u,
         protocol=protocol, split=_DATA.split.value,
         max_views=_DATA.max_views.value,
@@ -162,7 +162,7 @@ def sweep(argv_rest: list[str]) -> int:
   summary = report(result)
   tuned_on = {"dataset": str(pathlib.Path(_DATA.dataset.value).resolve()),
               "protocol": protocol, "split": _DATA.split.value}
-  evaluation.write_text(out / "sweep.json", json.dumps(
+  atomic.write_text(out / "sweep.json", json.dumps(
     {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
   tau, tau_u = result.best
   print(f"best: threshold {tau:.3g} (occupied IoU "
@@ -175,7 +175,7 @@ def sweep(argv_rest: list[str]) -> int:
       for of, v in by.items()) + f" -> gradient_of {result.gradient_of}")
   if _WRITE_MODEL.value:
     try:
-      path = evaluation.store_thresholds(model, result, tuned_on)
+      path = sweeps.store_thresholds(model, result, tuned_on)
     except OSError as err:
       log(f"error: cannot write {model.path.with_suffix('.json')} ({err})")
       return 1
