@@ -4,15 +4,21 @@
   jaxsc train --config=experiments/configs/cpu_fast.py \
       --workdir=runs/cpu_trinary --config.data.directory=data/mugs \
       --config.model.num_classes=3 --config.data.protocol=novel_instance
+  jaxsc sweep --model=runs/cpu_trinary/model_best.npz --dataset=data/mugs \
+      --protocol=instance --split=val --max_views=100 --write_model
 
-Run single-threaded (XLA_FLAGS="--xla_cpu_multi_thread_eigen=false
+(and the same without `num_classes` for the binary model). Run
+single-threaded (XLA_FLAGS="--xla_cpu_multi_thread_eigen=false
 intra_op_parallelism_threads=1") so that the binary and trinary runs share
-the two cores: 0.6-1.3 steps/s each. lr 3e-4 without batch scaling, because
-a run of a few thousand steps cannot afford the paper's 2.5e-5 at batch 8.
+the two cores: about 1.4 steps/s each. lr 3e-4 without batch scaling,
+because a run of a few thousand steps cannot afford the paper's 2.5e-5 at
+batch 8.
 
-Result (novel-instance val, 48 views, tau = 0.5): binary 1,500 steps in
-28 min, occupied IoU 46.6 %; trinary 450 steps, occupied IoU 27.2 %,
-uncertain IoU 0 % at tau_u = 0.5.
+Result (2026-12-17, both runs at once on the 2-core CPU, 8,000 steps in
+95 min each; best validation F1 at the last step, so longer runs should
+help): novel-instance val (48 views, tau = 0.5) occupied IoU 63.3 %
+trinary, 62.2 % binary; novel-instance test at the swept thresholds in
+README.md ("Training").
 """
 
 import os
@@ -33,7 +39,7 @@ def get_config(arg=None):
   config.train.batch_size = 8
   config.train.scale_lr = False
   config.train.learning_rate = 3e-4
-  config.train.num_steps = 2200
+  config.train.num_steps = 8000
   config.eval.every = 250
   config.eval.num_views = 48
   config.train.checkpoint_every = 100
