@@ -11,6 +11,8 @@ performance.md). Compilation is timed apart from the steady state.
 
   python benchmarks/bm_train_step.py            # the recorded cases
   python benchmarks/bm_train_step.py --sweep    # grid32/3plane x b 8/16/32
+  python benchmarks/bm_train_step.py --conv_ab  # grid32 b32: conv VJP vs
+                                                # autodiff, one session
 """
 
 from __future__ import annotations
@@ -119,8 +121,29 @@ def run(sweep: bool = False) -> list[dict]:
   return records
 
 
+def conv_ab() -> list[dict]:
+  """The grid32 b32 step with the Winograd convolutions' own backward pass
+  and with autodiff of their forward, in one process."""
+  from jaxsc.models import layers
+
+  own = (layers._CONV_F4, layers._CONV_F2)
+  records = _time_case("train_step_grid32_b32_conv_vjp",
+                       _paper_config("conv_onet_grid", 32), iters=2)
+  layers._CONV_F4 = lambda x, k: layers._winograd_forward(x, k, layers._F4)
+  layers._CONV_F2 = lambda x, k: layers._winograd_forward(x, k, layers._F2)
+  try:
+    records += _time_case("train_step_grid32_b32_conv_autodiff",
+                          _paper_config("conv_onet_grid", 32), iters=2)
+  finally:
+    layers._CONV_F4, layers._CONV_F2 = own
+  return records
+
+
 if __name__ == "__main__":
-  if "--sweep" in sys.argv:
+  if "--conv_ab" in sys.argv:
+    sys.argv.remove("--conv_ab")
+    common.main(conv_ab)
+  elif "--sweep" in sys.argv:
     sys.argv.remove("--sweep")
     common.main(lambda: run(sweep=True))
   else:

@@ -306,8 +306,11 @@ def conv_same(x: jax.Array, kernel: jax.Array) -> jax.Array:
   XLA CPU (2-core Zen) a 32-channel 32^3 conv takes 16 ms with F(4, 3), 40
   with F(2, 3) and 89 with `lax.conv_general_dilated`; F(4, 3) loses only
   at 8^3, where a tile covers half the volume. The Winograd paths carry
-  their own backward pass (`_winograd_conv`), 1.5x faster than autodiff of
-  the forward and 4.3x faster than lax's gradient (benchmarks/bm_conv.py).
+  their own backward pass (`_winograd_conv`): 5x faster than lax's
+  gradient (benchmarks/bm_conv.py); as fast as autodiff of the forward for
+  one conv, but the grid32 training step runs 1.33x faster with it
+  (bm_train_step.py --conv_ab), since it keeps only x for the backward
+  pass instead of the 3.4x larger transformed tiles.
 
   Args:
     x: `(b, *spatial, c)` with d = 2 or 3 spatial axes.

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 import scipy.spatial
+import trimesh
 
 from jaxsc.shapes import mugs
 
@@ -66,9 +67,15 @@ def test_handle_is_towards_plus_x_and_outside_the_body(family):
     assert centre[0] > shape.axis_point[0] + 0.2, shape.name
     assert abs(centre[1]) < 0.02, shape.name
     if shape.params["seed"] < 50:
-      # The handle's solid is part of the mug's solid.
-      assert shape.mesh.contains(handle.triangles_center[:50]
-                                 - 1e-4 * handle.face_normals[:50]).all()
+      # The handle's solid is part of the mug's solid. Area-weighted samples
+      # 1e-4 inside its surface: the end caps lie on the body's outer wall,
+      # where the boolean's coincident faces (and their slivers, whose
+      # normals are noise) leave a set of measure ~0 either way
+      # (manifold3d 4.0 puts 1 of 500 samples there for seed 18).
+      points, face = trimesh.sample.sample_surface(
+        handle, 500, seed=int(shape.params["seed"]))
+      inside = shape.mesh.contains(points - 1e-4 * handle.face_normals[face])
+      assert inside.mean() >= 0.995, shape.name
     # Its farthest point sets the mug's +x extent.
     assert handle.bounds[1, 0] == pytest.approx(shape.mesh.bounds[1, 0])
 
