@@ -178,7 +178,7 @@ def _quantile_grid(values, qs):
 
 def test_sweep_matches_the_evaluation_at_every_pair(binary, root):
   outputs = sweeps.collect_outputs(binary, root, split="test",
-                                       batch_size=2)
+                                   batch_size=2)
   assert outputs.method == "gradient" and outputs.gradient_of == "logit"
   real = np.arange(outputs.labels.shape[1])[None] < outputs.counts[:, None]
   scores = outputs.scores()
@@ -203,7 +203,7 @@ def test_sweep_matches_the_evaluation_at_every_pair(binary, root):
 
 def test_trinary_sweep_applies_the_trinary_rule(trinary, root):
   outputs = sweeps.collect_outputs(trinary, root, split="test",
-                                       batch_size=2)
+                                   batch_size=2)
   elements = _elements(trinary, root)
   for v, element in enumerate(elements):
     count = outputs.counts[v]
@@ -216,7 +216,7 @@ def test_trinary_sweep_applies_the_trinary_rule(trinary, root):
       assert (fast != rule).mean() < 1e-3
       assert not outputs.uncertain(tau, tau_u)[v, count:].any()
   sweep = sweeps.sweep_outputs(outputs, taus=(0.3, 0.6),
-                                   taus_u=(0.2, 0.5, 0.7))
+                               taus_u=(0.2, 0.5, 0.7))
   # The trinary thresholds are independent: every pair is evaluated.
   assert not np.isnan(sweep.uncertain_iou).all(axis=0).any()
 
@@ -225,7 +225,7 @@ def test_gradient_sweep_keeps_the_better_gradient_and_stores_it(binary,
                                                                root):
   taus, taus_u = (0.3, 0.5, 0.7), (0.05, 0.2, 0.5)
   result = sweeps.sweep_split(binary, root, split="test", taus=taus,
-                                  taus_u=taus_u, batch_size=2)
+                              taus_u=taus_u, batch_size=2)
   assert set(result.sweeps) == {"logit", "prob"}
   logit, prob = result.sweeps["logit"], result.sweeps["prob"]
   np.testing.assert_array_equal(logit.occupied_iou, prob.occupied_iou)

@@ -208,15 +208,23 @@ def _winograd_kernel(kernel: jax.Array, w: _Winograd) -> jax.Array:
   return u.reshape(a**d, c, o)
 
 
+def _winograd_tiles(x: jax.Array, w: _Winograd):
+  """`(a^d, b * tiles, c)` input transforms of x zero-padded by 1, and the
+  tile counts per spatial axis."""
+  d = x.ndim - 2
+  tiles = tuple(n // w.m for n in x.shape[1:-1])
+  xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
+  v = _winograd_input(xp, tiles, w)
+  return v.reshape(w.bt.shape[0]**d, -1, x.shape[-1]), tiles
+
+
 def _winograd_forward(x: jax.Array, kernel: jax.Array,
                       w: _Winograd) -> jax.Array:
   """Winograd F(m^d, 3^d) convolution of inputs with sizes divisible by m."""
   d = x.ndim - 2
   a = w.bt.shape[0]
-  c, o = kernel.shape[-2:]
-  tiles = tuple(n // w.m for n in x.shape[1:-1])
-  xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
-  v = _winograd_input(xp, tiles, w).reshape(a**d, -1, c)
+  o = kernel.shape[-1]
+  v, tiles = _winograd_tiles(x, w)
   y = jnp.einsum("fnc,fco->fno", v, _winograd_kernel(kernel, w))
   return _winograd_output(y.reshape((a,) * d + (x.shape[0],) + tiles + (o,)),
                           d, w)
@@ -229,10 +237,8 @@ def _winograd_kernel_grad(x: jax.Array, dy: jax.Array, kernel_shape,
   recomputed, one batched matmul per frequency."""
   d = x.ndim - 2
   a = w.bt.shape[0]
-  c, o = kernel_shape[-2:]
-  tiles = tuple(n // w.m for n in x.shape[1:-1])
-  xp = jnp.pad(x, [(0, 0)] + [(1, 1)] * d + [(0, 0)])
-  v = _winograd_input(xp, tiles, w).reshape(a**d, -1, c)
+  o = kernel_shape[-1]
+  v, tiles = _winograd_tiles(x, w)
   y_shape = jax.ShapeDtypeStruct((a,) * d + (x.shape[0],) + tiles + (o,),
                                  dy.dtype)
   (dy_hat,) = jax.linear_transpose(

@@ -82,7 +82,6 @@ class UNet3D(nnx.Module):
     """
     if len(channels) < 2:
       raise ValueError(f"channels needs >= 2 levels, got {channels}")
-    self.levels = len(channels)
     encoders = []
     previous = in_channels
     for f in channels:
@@ -176,7 +175,6 @@ class UNet2D(nnx.Module):
     if depth < 2:
       raise ValueError(f"depth must be >= 2, got {depth}")
     widths = [start_channels * 2**i for i in range(depth)]
-    self.depth = depth
     self.downs = nnx.List([
       _PlaneDown(w_in, w_out, rngs=rngs)
       for w_in, w_out in zip([in_channels] + widths[:-1], widths,
