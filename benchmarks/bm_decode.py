@@ -8,6 +8,13 @@ throughput, the exact gradient of the logits wrt the points (one backward
 pass for the set), and each first (compiling) call. The default
 `occupancy_functions` decode 4096 points at a time; the unchunked figures
 are recorded for comparison.
+
+The `lattice` records query a `Lattice` of 6 x 128 x 128 voxel centres of
+the 128^3 grid instead (98,304 points, the slabs of a dense grid
+evaluation), where features are sampled once per axis; the matching
+`grid_points` records decode the same points given as points, so the two
+read as a ratio. Gradients on a lattice are forward-mode
+(`transforms.value_and_grad_norm`), on points one backward pass.
 """
 
 from __future__ import annotations
@@ -23,8 +30,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from flax import nnx  # noqa: E402
 
+from jaxsc.meshing import grid  # noqa: E402
 from jaxsc.models import factory, occupancy  # noqa: E402
-from jaxsc.types import PointCloud  # noqa: E402
+from jaxsc.types import Lattice, PointCloud  # noqa: E402
+from jaxsc.uncertainty import transforms  # noqa: E402
 
 NUM_QUERIES = 100_000
 
@@ -70,6 +79,30 @@ def run() -> list[dict]:
     if not suffix:
       records.append(common.record("grad_compile_s", first, "s", True,
                                    config))
+  return records + run_lattice(model)
+
+
+def run_lattice(model) -> list[dict]:
+  """Decode and gradient-norm throughput on a lattice slab and its points."""
+  fns, params = occupancy.occupancy_functions(model)
+  field, _ = make_inputs(fns, params)
+  axis = jnp.asarray(grid.VoxelGrid(128, 1.5).axis())
+  lattice = Lattice(x=axis[61:67], y=axis, z=axis)
+  points = jnp.broadcast_to(lattice.points(xnp=jnp),
+                            (1, lattice.num_points, 3))
+  norm = jax.jit(transforms.value_and_grad_norm(fns.logits))
+  config = {"arch": "conv_onet_grid", "points_per_call": lattice.num_points,
+            "lattice": "6 x 128 x 128 voxel centres", "chunk_size": 4096}
+  records = []
+  for query, name in ((lattice, "lattice"), (points, "grid_points")):
+    _, median = measure(fns.logits, params, field, query)
+    records.append(common.record(f"decode_{name}_per_s",
+                                 lattice.num_points / median, "points/s",
+                                 False, config))
+    _, median = measure(norm, params, field, query)
+    records.append(common.record(f"grad_norm_{name}_per_s",
+                                 lattice.num_points / median, "points/s",
+                                 False, {**config, "of": "logit"}))
   return records
 
 

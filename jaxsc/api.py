@@ -40,7 +40,7 @@ from jaxsc import methods, preprocess
 from jaxsc.geometry import cameras, frames
 from jaxsc.io import capture as capture_lib
 from jaxsc.io.errors import InputError
-from jaxsc.meshing import chunks, components, grid, marching, multiresolution
+from jaxsc.meshing import components, grid, marching, multiresolution
 from jaxsc.result import CompletionResult, grid_bounds, voxel_centres
 from jaxsc.types import PointCloud
 
@@ -518,25 +518,22 @@ class Model:
     timings = dict(encoded.timings)
     clock = time.perf_counter()
     if not settings.multires:
-      # Dense grids want both fields at every point: one network pass.
+      # Dense grids want both fields at every point: one network pass, on
+      # lattice slabs (features sampled once per axis).
       occupied, uncertain = grid.evaluate_grid(
-        lambda p: fields.both(self.params, state, p, reference),
+        lambda lat: fields.both(self.params, state, lat, reference),
         resolution=settings.resolution, padding=self.padding,
-        chunk_size=CHUNK_SIZE, batch_size=batch_size)
+        chunk_size=CHUNK_SIZE, batch_size=batch_size, lattice=True)
       timings["grids"] = time.perf_counter() - clock
       return RegionGrids(fields, state, reference,
                          occupied.astype(np.float32),
                          uncertain.astype(np.float32), timings)
     # Both fields start from the same coarse lattice: one network pass.
-    points = multiresolution.base_points(
+    lattice = multiresolution.base_lattice(
       settings.resolution, base_resolution(settings.resolution, True),
       self.padding)
-    n = points.shape[0]
-    base = chunks.query_in_chunks(
-      lambda p: fields.both(self.params, state, p, reference),
-      np.broadcast_to(points.reshape(1, -1, 3), (batch_size, n**3, 3)),
-      CHUNK_SIZE)
-    base = [v.reshape(batch_size, n, n, n) for v in base]
+    base = fields.both(self.params, state, lattice, reference)
+    base = [np.asarray(v).reshape(batch_size, *lattice.shape) for v in base]
     timings["base_grid"] = time.perf_counter() - clock
     clock = time.perf_counter()
     occupied = self._evaluate(
@@ -556,9 +553,9 @@ class Model:
     if fields.statistic is None:
       return np.zeros((batch_size, 1), np.float32)
     values = grid.evaluate_grid(
-      lambda p: fields.statistic(self.params, state, p),
+      lambda lat: fields.statistic(self.params, state, lat),
       resolution=REFERENCE_RESOLUTION, padding=self.padding,
-      chunk_size=CHUNK_SIZE, batch_size=batch_size)
+      chunk_size=CHUNK_SIZE, batch_size=batch_size, lattice=True)
     return values.reshape(batch_size, -1).mean(axis=1, keepdims=True)
 
   def _evaluate(self, fn, level: float, settings: Settings,

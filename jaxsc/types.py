@@ -71,3 +71,40 @@ class Batch:
   cloud: PointCloud
   queries: Array
   labels: Array
+
+
+@struct.dataclass
+class Lattice:
+  """The product of three coordinate axes: query points on a regular grid.
+
+  Point `(i, j, k)` is `(x[i], y[j], z[k])`; flattened, `x` varies slowest
+  (flat index `(i * my + j) * mz + k`), as the voxel grids of `meshing`.
+  A query function that accepts a `Lattice` returns the same per-point
+  outputs as for `points()`, `(b, mx * my * mz, ...)`, but may compute
+  them faster: features sampled at lattice points separate per axis.
+
+  Attributes:
+    x: `(mx,)` float32 net-frame x coordinates.
+    y: `(my,)` y coordinates.
+    z: `(mz,)` z coordinates.
+  """
+
+  x: Array
+  y: Array
+  z: Array
+
+  @property
+  def shape(self) -> tuple[int, int, int]:
+    """`(mx, my, mz)`."""
+    return (self.x.shape[0], self.y.shape[0], self.z.shape[0])
+
+  @property
+  def num_points(self) -> int:
+    """`mx * my * mz`."""
+    mx, my, mz = self.shape
+    return mx * my * mz
+
+  def points(self, xnp=np) -> Array:
+    """`(mx * my * mz, 3)` points, x slowest; `xnp` numpy or jax.numpy."""
+    grids = xnp.meshgrid(self.x, self.y, self.z, indexing="ij")
+    return xnp.stack(grids, axis=-1).reshape(-1, 3)

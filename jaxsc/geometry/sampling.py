@@ -11,6 +11,12 @@ sampled at (a, b). Leading batch axes of features and points must match.
 
 Corners are gathered as rows of the features flattened to `(cells, c)`, so
 each corner is one contiguous load of c channels.
+
+At the points of a lattice (the product of three coordinate axes) the
+multilinear weights separate per axis, so `sample_grid_lattice` and
+`sample_plane_lattice` interpolate one axis at a time: two slices per
+output coordinate instead of 2^d corner rows per point, and a plane is
+sampled once per (a, b) pair, not once per point.
 """
 
 from __future__ import annotations
@@ -94,3 +100,79 @@ def sample_plane(plane: jax.Array, coords: jax.Array) -> jax.Array:
   if coords.shape[-1] != 2:
     raise ValueError(f"coords must be (..., m, 2), got {coords.shape}")
   return _interpolate(plane, coords)
+
+
+def _axis_taps(coords: jax.Array, r: int):
+  """Per-axis linear interpolation taps at `(n,)` unit coordinates.
+
+  Returns:
+    `(lower, upper, w_lower, w_upper)`, each `(n,)`: clipped cell indices
+    and their weights, zero for a cell outside `[0, r - 1]` (zero padding).
+  """
+  u = coords * (r - 1)
+  lower = jnp.floor(u)
+  frac = u - lower
+  lower = lower.astype(jnp.int32)
+  upper = lower + 1
+  w_lower = jnp.where((lower >= 0) & (lower <= r - 1), 1.0 - frac, 0.0)
+  w_upper = jnp.where((upper >= 0) & (upper <= r - 1), frac, 0.0)
+  return (jnp.clip(lower, 0, r - 1), jnp.clip(upper, 0, r - 1), w_lower,
+          w_upper)
+
+
+def _interpolate_axis(features: jax.Array, axis: int,
+                      coords: jax.Array) -> jax.Array:
+  """Linear interpolation of one axis of `features` at `(n,)` coordinates.
+
+  `axis` is negative, counted from the end of `(..., r, ..., c)`; the
+  result has `n` entries along it.
+  """
+  lower, upper, w_lower, w_upper = _axis_taps(coords,
+                                               features.shape[axis])
+  shape = [1] * features.ndim
+  shape[axis] = coords.shape[0]
+  w_lower = w_lower.reshape(shape).astype(features.dtype)
+  w_upper = w_upper.reshape(shape).astype(features.dtype)
+  return (jnp.take(features, lower, axis=axis) * w_lower
+          + jnp.take(features, upper, axis=axis) * w_upper)
+
+
+def sample_grid_lattice(grid: jax.Array, cx: jax.Array, cy: jax.Array,
+                        cz: jax.Array) -> jax.Array:
+  """Trilinear samples of a feature volume at every lattice point.
+
+  Equal (to rounding) to `sample_grid` at the points `(cx[i], cy[j],
+  cz[k])`, zero outside.
+
+  Args:
+    grid: `(..., r, r, r, c)` features, axis order (z, y, x).
+    cx, cy, cz: `(mx,)`, `(my,)`, `(mz,)` unit-cube coordinates per axis.
+
+  Returns:
+    `(..., mx, my, mz, c)` features, axis order (x, y, z).
+  """
+  if grid.ndim < 4 or len(set(grid.shape[-4:-1])) != 1:
+    raise ValueError(f"grid must be (..., r, r, r, c), got {grid.shape}")
+  # x first: lattice chunks are thin along x, so the volume shrinks most.
+  out = _interpolate_axis(grid, -2, cx)
+  out = _interpolate_axis(out, -3, cy)
+  out = _interpolate_axis(out, -4, cz)
+  return jnp.swapaxes(out, -4, -2)
+
+
+def sample_plane_lattice(plane: jax.Array, ca: jax.Array,
+                         cb: jax.Array) -> jax.Array:
+  """Bilinear samples of a feature plane at every pair of coordinates.
+
+  Args:
+    plane: `(..., r, r, c)` features of plane "ab", axis order (b, a).
+    ca, cb: `(ma,)`, `(mb,)` unit coordinates along a and b.
+
+  Returns:
+    `(..., ma, mb, c)` features, axis order (a, b).
+  """
+  if plane.ndim < 3 or plane.shape[-3] != plane.shape[-2]:
+    raise ValueError(f"plane must be (..., r, r, c), got {plane.shape}")
+  out = _interpolate_axis(plane, -2, ca)
+  out = _interpolate_axis(out, -3, cb)
+  return jnp.swapaxes(out, -3, -2)

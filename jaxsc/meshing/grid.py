@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 from jaxsc.meshing import chunks
+from jaxsc.types import Lattice
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,18 +93,22 @@ class VoxelGrid:
 def evaluate_grid(fn: Callable, *, resolution: int = 128,
                   padding: float = 1.5,
                   chunk_size: int = chunks.DEFAULT_CHUNK_SIZE,
-                  batch_size: int | None = None):
+                  batch_size: int | None = None, lattice: bool = False):
   """Evaluates a query function at every voxel centre of the cube.
 
   Args:
     fn: `(c, 3) -> pytree of (c, ...)`, or with `batch_size`
       `(b, c, 3) -> pytree of (b, c, ...)` (the same points for every
-      shape), `c = chunk_size`; usually jitted.
+      shape), `c = chunk_size`; usually jitted. With `lattice`, `fn` takes
+      a `Lattice` of whole x-slices of the grid instead of points and
+      returns the same per-point outputs.
     resolution: voxels per axis, `r`.
     padding: cube side `1 + padding`.
-    chunk_size: points per call of `fn`.
+    chunk_size: points per call of `fn`; with `lattice`, rounded down to
+      whole slices of `r^2` points (at least one).
     batch_size: number of shapes `b` the query function evaluates at once,
       or None for an unbatched function.
+    lattice: call `fn` on `Lattice` slabs (see `fn`).
 
   Returns:
     `fn`'s pytree with leaves `(r, r, r, ...)` or `(b, r, r, r, ...)`, as
@@ -116,6 +121,10 @@ def evaluate_grid(fn: Callable, *, resolution: int = 128,
     raise ValueError(f"batch_size must be None or a positive integer, got "
                      f"{batch_size!r}")
   total = grid.num_points
+  point_axis = 0 if batch_size is None else 1
+  if lattice:
+    flat = _evaluate_slabs(fn, grid, chunk_size, point_axis)
+    return _unflatten(flat, point_axis, resolution)
 
   def make_chunk(start: int) -> np.ndarray:
     # Clamping the indices pads the last chunk with its final point.
@@ -125,9 +134,25 @@ def evaluate_grid(fn: Callable, *, resolution: int = 128,
       return points
     return np.broadcast_to(points, (batch_size, *points.shape))
 
-  point_axis = 0 if batch_size is None else 1
   flat = chunks.map_chunks(fn, make_chunk, total, chunk_size, point_axis)
   return _unflatten(flat, point_axis, resolution)
+
+
+def _evaluate_slabs(fn: Callable, grid: VoxelGrid, chunk_size: int,
+                    point_axis: int):
+  """`fn` on `Lattice` slabs of whole x-slices; flat per-point outputs."""
+  r = grid.resolution
+  slices = max(1, min(r, chunk_size // (r * r)))
+  axis = grid.axis()
+
+  def make_chunk(start: int) -> Lattice:
+    # Clamping repeats the last slice in the final slab.
+    first = start // (r * r)
+    x = axis[np.minimum(np.arange(first, first + slices), r - 1)]
+    return Lattice(x=x, y=axis, z=axis)
+
+  return chunks.map_chunks(fn, make_chunk, grid.num_points,
+                           slices * r * r, point_axis)
 
 
 def _unflatten(tree, point_axis: int, resolution: int):

@@ -25,6 +25,7 @@ import scipy.ndimage
 
 from jaxsc.meshing import chunks
 from jaxsc.meshing.grid import VoxelGrid
+from jaxsc.types import Lattice
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,21 +147,26 @@ def _check_levels(resolution: int, base_resolution: int) -> int:
   return stride
 
 
-def base_points(resolution: int = 128, base_resolution: int = 32,
-                padding: float = 1.5) -> np.ndarray:
-  """The first level's lattice points, `(n, n, n, 3)` float32, `n` about
-  `base_resolution + 1`: what `evaluate_multires` evaluates first.
+def base_lattice(resolution: int = 128, base_resolution: int = 32,
+                 padding: float = 1.5) -> Lattice:
+  """The first level's lattice, `n` about `base_resolution + 1` points per
+  axis: what `evaluate_multires` evaluates first.
 
   Several fields refined from the same coarse values (a method's occupied
-  and uncertain fields) can evaluate them in one pass and hand them to
-  `evaluate_multires` as `base_values`.
+  and uncertain fields) can evaluate them in one pass, on the lattice or on
+  `base_points`, and hand them to `evaluate_multires` as `base_values`.
   """
   stride = _check_levels(resolution, base_resolution)
-  lattice = _lattice(resolution, stride)
-  ijk = np.stack(np.meshgrid(lattice, lattice, lattice, indexing="ij"),
-                 axis=-1)
-  return VoxelGrid(resolution, padding).index_to_points(ijk).astype(
-    np.float32)
+  axis = VoxelGrid(resolution, padding).index_to_points(
+    _lattice(resolution, stride)).astype(np.float32)
+  return Lattice(x=axis, y=axis, z=axis)
+
+
+def base_points(resolution: int = 128, base_resolution: int = 32,
+                padding: float = 1.5) -> np.ndarray:
+  """`base_lattice`'s points, `(n, n, n, 3)` float32."""
+  lattice = base_lattice(resolution, base_resolution, padding)
+  return lattice.points().reshape(*lattice.shape, 3)
 
 
 def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,

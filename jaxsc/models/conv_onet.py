@@ -12,7 +12,7 @@ from flax import nnx
 
 from jaxsc.models import decoder as decoder_lib
 from jaxsc.models import encoder as encoder_lib
-from jaxsc.types import FeatureField, PointCloud
+from jaxsc.types import FeatureField, Lattice, PointCloud
 
 
 class ConvONet(nnx.Module):
@@ -53,3 +53,8 @@ class ConvONet(nnx.Module):
   def decode(self, field: FeatureField, points: jax.Array) -> jax.Array:
     """Logits `(b, m)` or `(b, m, 3)` at `(b, m, 3)` query points."""
     return self.decoder(field, points)
+
+  def decode_lattice(self, field: FeatureField, lattice: Lattice
+                     ) -> jax.Array:
+    """Logits `(b, M)` or `(b, M, 3)` at every point of a lattice."""
+    return self.decoder.lattice(field, lattice)

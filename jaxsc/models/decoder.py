@@ -14,7 +14,7 @@ from flax import nnx
 
 from jaxsc.geometry import coords, sampling
 from jaxsc.models import layers
-from jaxsc.types import FeatureField
+from jaxsc.types import FeatureField, Lattice
 
 
 def sample_field(field: FeatureField, unit: jax.Array) -> jax.Array:
@@ -38,6 +38,40 @@ def sample_field(field: FeatureField, unit: jax.Array) -> jax.Array:
   if not parts:
     raise ValueError("field holds no grid and no plane to sample")
   return sum(parts[1:], parts[0])
+
+
+# Where each plane's (a, b) axes sit in an (x, y, z) lattice: the third
+# axis is broadcast.
+_PLANE_EXPAND = {"xy": -2, "xz": -3, "yz": -4}
+
+
+def sample_field_lattice(field: FeatureField, cx: jax.Array, cy: jax.Array,
+                         cz: jax.Array) -> jax.Array:
+  """Features of a field at every lattice point; planes are summed.
+
+  Equal (to rounding) to `sample_field` at the lattice's points: each
+  plane is sampled on its own axes and broadcast along the third.
+
+  Args:
+    field: a grid `(b, r, r, r, c)` and/or planes `(b, r, r, c)`.
+    cx, cy, cz: `(mx,)`, `(my,)`, `(mz,)` unit-cube coordinates.
+
+  Returns:
+    `(b, mx, my, mz, c)` features.
+  """
+  axes = {"x": cx, "y": cy, "z": cz}
+  total = None
+  if field.grid is not None:
+    total = sampling.sample_grid_lattice(field.grid, cx, cy, cz)
+  for plane in coords.PLANES:
+    values = getattr(field, plane)
+    if values is not None:
+      part = jnp.expand_dims(sampling.sample_plane_lattice(
+        values, axes[plane[0]], axes[plane[1]]), _PLANE_EXPAND[plane])
+      total = part if total is None else total + part
+  if total is None:
+    raise ValueError("field holds no grid and no plane to sample")
+  return total
 
 
 class LocalDecoder(nnx.Module):
@@ -90,7 +124,28 @@ class LocalDecoder(nnx.Module):
     if points.ndim != 3 or points.shape[-1] != 3:
       raise ValueError(f"points must be (b, m, 3), got {points.shape}")
     unit = coords.normalize_coordinates(points, self.padding, xnp=jnp)
-    feature = sample_field(field, unit)
+    return self._mlp(sample_field(field, unit), points)
+
+  def lattice(self, field: FeatureField, lattice: Lattice) -> jax.Array:
+    """Logits at every point of a lattice, as `__call__` at its points.
+
+    Args:
+      field: the encoder's features, batch b.
+      lattice: the query axes.
+
+    Returns:
+      `(b, M)` or `(b, M, 3)` logits, `M = lattice.num_points`, x slowest.
+    """
+    unit = [coords.normalize_coordinates(v, self.padding, xnp=jnp)
+            for v in (lattice.x, lattice.y, lattice.z)]
+    feature = sample_field_lattice(field, *unit)
+    b, c = feature.shape[0], feature.shape[-1]
+    points = jnp.broadcast_to(lattice.points(xnp=jnp).astype(feature.dtype),
+                              (b, lattice.num_points, 3))
+    return self._mlp(feature.reshape(b, -1, c), points)
+
+  def _mlp(self, feature: jax.Array, points: jax.Array) -> jax.Array:
+    """`(b, m, c)` features and `(b, m, 3)` points -> logits."""
     net = self.fc_p(points)
     for i, block in enumerate(self.blocks):
       add = feature if self.fc_c is None else self.fc_c[i](feature)

@@ -8,7 +8,14 @@ The model protocol (ConvONet, the MC-dropout and VAE voxel nets):
   * `decode(self, field: FeatureField, points) -> logits`, with points
     `(b, m, 3)` and logits `(b, m)` (binary) or `(b, m, 3)` (trinary: free,
     occupied, uncertain);
-  * attributes `num_classes` (1 or 3) and `padding`.
+  * attributes `num_classes` (1 or 3) and `padding`;
+  * optionally `decode_lattice(self, field, lattice: Lattice) -> logits`,
+    `(b, M)` or `(b, M, 3)`, equal to `decode` at `lattice.points()` but
+    faster (ConvONet samples its features once per axis). Without it a
+    lattice query decodes the lattice's points.
+
+Every query that takes points also takes a `Lattice` in their place and
+returns the per-point outputs of its points, `(b, M, ...)`, x slowest.
 
 `occupancy_functions(model)` splits the model once and returns jitted pure
 functions of `(params, ...)` that `nnx.merge` inside, so `jax.grad`,
@@ -26,7 +33,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from jaxsc.types import FeatureField, PointCloud
+from jaxsc.types import FeatureField, Lattice, PointCloud
 
 _OF = ("logit", "prob")
 
@@ -37,8 +44,8 @@ class OccupancyFunctions:
 
   Attributes:
     encode: `(params, cloud, key=None) -> FeatureField`.
-    logits: `(params, field, points) -> logits`, points `(b, m, 3)`,
-      logits `(b, m)` or `(b, m, 3)`.
+    logits: `(params, field, points) -> logits`, points `(b, m, 3)` or a
+      `Lattice` of `m` points, logits `(b, m)` or `(b, m, 3)`.
     logits_and_grad: `(params, field, points, of="logit", class_index=1)
       -> (logits, grad)`, grad `(b, m, 3)`: the exact gradient wrt the query
       points of the occupancy logit (`of="logit"`) or probability
@@ -131,6 +138,51 @@ def map_chunks(fn: Callable[[jax.Array], Any], points: jax.Array,
       (b, count * chunk_size) + y.shape[3:])[:, :m], out)
 
 
+def _edge_blocks(values: jax.Array, size: int) -> jax.Array:
+  """`(n,)` -> `(ceil(n / size), size)`, padded by repeating the last."""
+  count = -(-values.shape[0] // size)
+  return jnp.pad(values, (0, count * size - values.shape[0]),
+                 mode="edge").reshape(count, size)
+
+
+def map_lattice(fn: Callable[[Lattice], Any], lattice: Lattice,
+                chunk_size: int | None) -> Any:
+  """Applies a lattice function to sub-lattices, one after another.
+
+  The lattice is cut into blocks of whole x-slices or, when a slice holds
+  more than `chunk_size` points, of rows of one slice (the chunks of
+  `map_chunks`, for the same reason).
+
+  Args:
+    fn: `Lattice -> pytree of (b, M', ...)` arrays, independent per point.
+    lattice: the query axes, `M` points.
+    chunk_size: points per block; None or M <= chunk_size calls fn once.
+
+  Returns:
+    fn's outputs for all `M` points, `(b, M, ...)`, x slowest.
+  """
+  mx, my, mz = lattice.shape
+  if chunk_size is None or lattice.num_points <= chunk_size:
+    return fn(lattice)
+  kx = max(1, min(mx, chunk_size // (my * mz)))
+  ky = my if kx > 1 else max(1, min(my, chunk_size // mz))
+  xs, ys = _edge_blocks(lattice.x, kx), _edge_blocks(lattice.y, ky)
+  nbx, nby = xs.shape[0], ys.shape[0]
+  blocks = (jnp.repeat(xs, nby, axis=0), jnp.tile(ys, (nbx, 1)))
+  out = jax.lax.map(lambda xy: fn(Lattice(xy[0], xy[1], lattice.z)),
+                    blocks)
+
+  def gather(y):
+    # (nbx * nby, b, kx * ky * mz, ...) -> (b, mx * my * mz, ...)
+    rest = y.shape[3:]
+    y = y.reshape((nbx, nby, y.shape[1], kx, ky, mz) + rest)
+    y = jnp.moveaxis(y, 2, 0).swapaxes(2, 3)
+    y = y.reshape((y.shape[0], nbx * kx, nby * ky, mz) + rest)
+    return y[:, :mx, :my].reshape((y.shape[0], -1) + rest)
+
+  return jax.tree.map(gather, out)
+
+
 def occupancy_functions(
   model: nnx.Module, *, chunk_size: int | None = 4096,
 ) -> tuple[OccupancyFunctions, nnx.State]:
@@ -157,8 +209,16 @@ def occupancy_functions(
     return nnx.merge(graphdef, params).encode(cloud, key=key)
 
   def logits(params, field: FeatureField, points) -> jax.Array:
-    decode = nnx.merge(graphdef, params).decode
-    return map_chunks(lambda p: decode(field, p), points, chunk_size)
+    model = nnx.merge(graphdef, params)
+    if not isinstance(points, Lattice):
+      return map_chunks(lambda p: model.decode(field, p), points, chunk_size)
+    if hasattr(model, "decode_lattice"):
+      return map_lattice(lambda lat: model.decode_lattice(field, lat),
+                         points, chunk_size)
+    batch = jax.tree.leaves(field)[0].shape[0]
+    flat = jnp.broadcast_to(points.points(xnp=jnp),
+                            (batch, points.num_points, 3))
+    return map_chunks(lambda p: model.decode(field, p), flat, chunk_size)
 
   def logits_and_grad(params, field, points, of="logit", class_index=1):
     if of not in _OF:

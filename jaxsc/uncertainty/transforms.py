@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsc.types import Lattice
 from jaxsc.uncertainty import measures
 
 _OF = ("logit", "prob")
@@ -41,9 +42,15 @@ def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
   paper's; which separates the uncertain region better is for trained
   models to decide.
 
+  On a `Lattice` the gradient is forward-mode instead: moving every x
+  coordinate by the same amount moves each lattice point along x, so the
+  tangent of ones on the x axis is every point's `dl/dx` (likewise y, z):
+  one linearisation and three tangents.
+
   Args:
-    logits_fn: `(params, field, points) -> logits`, points `(b, m, 3)`,
-      logits `(b, m)`; each logit may depend on its own point only.
+    logits_fn: `(params, field, points) -> logits`, points `(b, m, 3)` (or
+      a `Lattice`, if `logits_fn` takes one), logits `(b, m)`; each logit
+      may depend on its own point only.
     of: `"logit"` or `"prob"`: the quantity whose gradient is measured.
 
   Returns:
@@ -53,14 +60,20 @@ def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
     raise ValueError(f"of must be one of {_OF}, got {of!r}")
 
   def wrapped(params, field, points):
-    def total(points):
-      logits = logits_fn(params, field, points)
-      return jnp.sum(logits), logits
+    if isinstance(points, Lattice):
+      logits, grad = _lattice_grad(
+        lambda lat: logits_fn(params, field, lat), points)
+      shape = (*logits.shape[:-1], points.num_points)
+    else:
+      def total(points):
+        logits = logits_fn(params, field, points)
+        return jnp.sum(logits), logits
 
-    grad, logits = jax.grad(total, has_aux=True)(points)
-    if grad.shape[:-1] != logits.shape:
+      grad, logits = jax.grad(total, has_aux=True)(points)
+      shape = points.shape[:-1]
+    if logits.shape != shape:
       raise ValueError(f"logits_fn must return one logit per point, got "
-                       f"logits {logits.shape} for points {points.shape}")
+                       f"logits {logits.shape} for {shape[-1]} points")
     norm = jnp.linalg.norm(grad, axis=-1)
     if of == "prob":
       probs = jax.nn.sigmoid(logits)
@@ -68,6 +81,17 @@ def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
     return logits, norm
 
   return wrapped
+
+
+def _lattice_grad(fn: Callable, lattice: Lattice):
+  """`(fn(lattice), (..., M, 3) gradient)` of a lattice function."""
+  logits, tangent = jax.linearize(fn, lattice)
+  ones = [jnp.ones_like(lattice.x), jnp.ones_like(lattice.y),
+          jnp.ones_like(lattice.z)]
+  zeros = [jnp.zeros_like(v) for v in ones]
+  axes = [Lattice(*[ones[i] if i == a else zeros[i] for i in range(3)])
+          for a in range(3)]
+  return logits, jnp.stack([tangent(t) for t in axes], axis=-1)
 
 
 def mean_and_variance(sample_fn: Callable, num_samples: int = 20

@@ -77,3 +77,51 @@ def test_shape_errors_name_the_argument():
     sampling.sample_plane(jnp.zeros((1, 4, 4, 2)), jnp.zeros((1, 5, 3)))
   with pytest.raises(ValueError, match="batch"):
     sampling.sample_grid(jnp.zeros((2, 4, 4, 4, 2)), jnp.zeros((1, 5, 3)))
+
+
+def _lattice_points(*axes):
+  """`(prod, d)` points of the product of axes, first axis slowest."""
+  grids = np.meshgrid(*axes, indexing="ij")
+  return np.stack(grids, axis=-1).reshape(-1, len(axes))
+
+
+def _axis_coords(rng, count, r):
+  """Coordinates inside, outside and exactly on cell corners."""
+  coords = rng.uniform(-0.4, 1.4, count)
+  coords[:2] = rng.integers(0, r, 2) / (r - 1)
+  return coords.astype(np.float32)
+
+
+def test_lattice_trilinear_equals_pointwise_sampling():
+  rng = np.random.default_rng(3)
+  grid = rng.standard_normal((2, 5, 5, 5, 3)).astype(np.float32)
+  cx, cy, cz = (_axis_coords(rng, n, 5) for n in (4, 6, 7))
+  got = sampling.sample_grid_lattice(jnp.asarray(grid), cx, cy, cz)
+  points = np.broadcast_to(_lattice_points(cx, cy, cz),
+                                (2, 4 * 6 * 7, 3))
+  expected = sampling.sample_grid(jnp.asarray(grid),
+                                  jnp.asarray(points))
+  assert got.shape == (2, 4, 6, 7, 3)
+  np.testing.assert_allclose(np.asarray(got).reshape(2, -1, 3), expected,
+                             atol=1e-5)
+
+
+def test_lattice_bilinear_equals_pointwise_sampling():
+  rng = np.random.default_rng(4)
+  plane = rng.standard_normal((3, 6, 6, 2)).astype(np.float32)
+  ca, cb = _axis_coords(rng, 5, 6), _axis_coords(rng, 8, 6)
+  got = sampling.sample_plane_lattice(jnp.asarray(plane), ca, cb)
+  points = np.broadcast_to(_lattice_points(ca, cb), (3, 40, 2))
+  for b in range(3):
+    np.testing.assert_allclose(
+      np.asarray(got[b]).reshape(-1, 2),
+      reference_sample(plane[b], points[b]), atol=1e-5)
+
+
+def test_lattice_shape_errors_name_the_argument():
+  axis = jnp.zeros(3)
+  with pytest.raises(ValueError, match="grid"):
+    sampling.sample_grid_lattice(jnp.zeros((1, 4, 4, 3, 2)), axis, axis,
+                                 axis)
+  with pytest.raises(ValueError, match="plane"):
+    sampling.sample_plane_lattice(jnp.zeros((1, 4, 5, 2)), axis, axis)

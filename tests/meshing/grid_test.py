@@ -59,6 +59,32 @@ class EvaluateGridTest(absltest.TestCase):
     np.testing.assert_allclose(out[1], 0.6 - distance, atol=1e-6)
     np.testing.assert_allclose(out[0] - out[1], -0.3, atol=1e-6)
 
+  def test_lattice_slabs_give_the_points_grid(self):
+    radii = jnp.array([0.3, 0.6])
+
+    def field(points):
+      return radii[:, None] - jnp.linalg.norm(points, axis=-1) + points[
+        ..., 0] * points[..., 2]
+
+    def on_lattice(lattice):
+      return field(jnp.broadcast_to(lattice.points(xnp=jnp),
+                                    (2, lattice.num_points, 3)))
+
+    want = grid.evaluate_grid(jax.jit(field), resolution=7, chunk_size=50,
+                              batch_size=2)
+    # 40 points: one 7 x 7 slice per call; 150: three slices, the last
+    # slab padded (7 slices = 3 + 3 + 1).
+    for chunk_size in (40, 150, 10_000):
+      got = grid.evaluate_grid(jax.jit(on_lattice), resolution=7,
+                               chunk_size=chunk_size, batch_size=2,
+                               lattice=True)
+      self.assertEqual(got.shape, (2, 7, 7, 7))
+      np.testing.assert_allclose(got, want, atol=1e-6)
+    unbatched = grid.evaluate_grid(
+      jax.jit(lambda lat: on_lattice(lat)[1]), resolution=7,
+      chunk_size=150, lattice=True)
+    np.testing.assert_allclose(unbatched, want[1], atol=1e-6)
+
   def test_rejects_bad_batch_size(self):
     with pytest.raises(ValueError, match="batch_size"):
       grid.evaluate_grid(lambda p: p[..., 0], resolution=4, batch_size=0)

@@ -7,16 +7,19 @@ import pytest
 from flax import nnx
 
 from jaxsc.models import factory, occupancy
-from jaxsc.types import FeatureField, PointCloud
+from jaxsc.types import FeatureField, Lattice, PointCloud
+from jaxsc.uncertainty import transforms
 
 TINY = {"hidden_dim": 4, "feature_dim": 4, "num_blocks": 2,
         "unet_channels": (4, 8), "unet_groups": 2}
 
 
-def tiny_grid_model(num_classes=1, dtype=jnp.float32, seed=0):
-  """A tiny grid ConvONet with random parameters of the given dtype."""
+def tiny_grid_model(num_classes=1, dtype=jnp.float32, seed=0, **config):
+  """A tiny ConvONet (grid unless `config` says otherwise) with random
+  parameters of the given dtype."""
   config = {"arch": "conv_onet_grid", "num_classes": num_classes,
-            "grid_resolution": 4, "sizes": TINY}
+            "grid_resolution": 4, "plane_resolution": 8, "sizes": TINY,
+            **config}
   abstract = nnx.eval_shape(lambda: factory.make_model(config,
                                                        rngs=nnx.Rngs(0)))
   graphdef, state = nnx.split(abstract)
@@ -122,6 +125,59 @@ def test_chunked_queries_equal_one_pass():
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
   with pytest.raises(ValueError, match="chunk_size"):
     occupancy.occupancy_functions(model, chunk_size=0)
+
+
+def tiny_lattice(seed=0):
+  """A lattice of 5 x 4 x 3 points, some outside the cube."""
+  rng = np.random.default_rng(seed)
+  return Lattice(*(jnp.asarray(rng.uniform(-1.4, 1.4, n).astype(np.float32))
+                   for n in (5, 4, 3)))
+
+
+@pytest.mark.parametrize("arch,decoder,num_classes,chunk_size", [
+  ("conv_onet_grid", "mugs", 1, 13), ("conv_onet_3plane", "mugs", 3, 13),
+  ("conv_onet_3plane", "original", 1, 13),
+  ("conv_onet_grid", "original", 3, 13), ("conv_onet_grid", "mugs", 1, 7),
+  ("conv_onet_3plane", "mugs", 3, None)])
+def test_lattice_logits_equal_logits_at_its_points(arch, decoder,
+                                                   num_classes, chunk_size):
+  # 13 cuts the 4 x 3 slices into slabs of one slice, 7 into rows of one
+  # slice, both with padded blocks; None decodes the lattice at once.
+  model = tiny_grid_model(num_classes, arch=arch, decoder=decoder)
+  fns, params = occupancy.occupancy_functions(model, chunk_size=chunk_size)
+  cloud, _ = inputs(b=2)
+  field = fns.encode(params, cloud)
+  lattice = tiny_lattice()
+  points = jnp.broadcast_to(lattice.points(), (2, 60, 3))
+  got = fns.logits(params, field, lattice)
+  assert got.shape == (2, 60) + ((3,) if num_classes == 3 else ())
+  # The random weights make logits of up to ~1e13: compare relatively.
+  np.testing.assert_allclose(got, fns.logits(params, field, points),
+                             rtol=1e-4, atol=1e-5)
+
+
+def test_lattice_logits_of_a_model_without_decode_lattice_use_points():
+  model = NoisyModel()
+  fns, params = occupancy.occupancy_functions(model, chunk_size=8)
+  cloud, _ = inputs(b=2)
+  field = fns.encode(params, cloud)
+  lattice = tiny_lattice(1)
+  points = jnp.broadcast_to(lattice.points(), (2, 60, 3))
+  np.testing.assert_allclose(fns.logits(params, field, lattice),
+                             model.decode(field, points), rtol=1e-6)
+
+
+def test_lattice_gradient_norm_equals_the_points_one():
+  fns, params = occupancy.occupancy_functions(tiny_grid_model(),
+                                              chunk_size=7)
+  cloud, _ = inputs(b=2)
+  field = fns.encode(params, cloud)
+  lattice = tiny_lattice(2)
+  points = jnp.broadcast_to(lattice.points(), (2, 60, 3))
+  fn = jax.jit(transforms.value_and_grad_norm(fns.logits))
+  for got, want in zip(fn(params, field, lattice), fn(params, field, points),
+                       strict=True):
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
 
 
 def test_unknown_gradient_target_raises():

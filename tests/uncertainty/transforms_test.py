@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from absl.testing import absltest
 
+from jaxsc.types import Lattice
 from jaxsc.uncertainty import transforms
 
 
@@ -35,6 +36,24 @@ class ValueAndGradNormTest(absltest.TestCase):
     p = 1 / (1 + np.exp(-np.asarray(logits, np.float64)))
     np.testing.assert_allclose(norm, 7.0 * p * (1 - p), rtol=1e-4,
                                atol=1e-7)
+
+  def test_lattice_gradient_equals_the_points_gradient(self):
+    def logits_fn(params, field, query):
+      # A field that is not separable: x y z couples the three axes.
+      points = (jnp.broadcast_to(query.points(xnp=jnp),
+                                 (2, query.num_points, 3))
+                if isinstance(query, Lattice) else query)
+      return (_sphere_logits(params, field, points)
+              + jnp.prod(points, axis=-1) ** 2)
+
+    lattice = Lattice(*(jnp.linspace(-1.0, 0.9, n) for n in (4, 3, 5)))
+    points = jnp.broadcast_to(lattice.points(), (2, 60, 3))
+    for of in ("logit", "prob"):
+      fn = jax.jit(transforms.value_and_grad_norm(logits_fn, of=of))
+      for got, want in zip(fn(7.0, self.field, lattice),
+                           fn(7.0, self.field, points), strict=True):
+        self.assertEqual(got.shape, (2, 60))
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
   def test_rejects_unknown_quantity(self):
     with pytest.raises(ValueError, match="of must be"):
