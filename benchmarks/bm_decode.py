@@ -13,7 +13,7 @@ The `lattice` records query a `Lattice` of 6 x 128 x 128 voxel centres of
 the 128^3 grid instead (98,304 points, the slabs of a dense grid
 evaluation), where features are sampled once per axis; the matching
 `grid_points` records decode the same points given as points, so the two
-read as a ratio. Gradients on a lattice are forward-mode
+read as a ratio (timed in turns). Gradients on a lattice are forward-mode
 (`transforms.value_and_grad_norm`), on points one backward pass.
 """
 
@@ -93,16 +93,19 @@ def run_lattice(model) -> list[dict]:
   norm = jax.jit(transforms.value_and_grad_norm(fns.logits))
   config = {"arch": "conv_onet_grid", "points_per_call": lattice.num_points,
             "lattice": "6 x 128 x 128 voxel centres", "chunk_size": 4096}
+  decode = lambda q: jax.block_until_ready(fns.logits(params, field, q))
+  grad = lambda q: jax.block_until_ready(norm(params, field, q))
   records = []
-  for query, name in ((lattice, "lattice"), (points, "grid_points")):
-    _, median = measure(fns.logits, params, field, query)
-    records.append(common.record(f"decode_{name}_per_s",
-                                 lattice.num_points / median, "points/s",
-                                 False, config))
-    _, median = measure(norm, params, field, query)
-    records.append(common.record(f"grad_norm_{name}_per_s",
-                                 lattice.num_points / median, "points/s",
-                                 False, {**config, "of": "logit"}))
+  for kind, fn, extra in (("decode", decode, {}),
+                          ("grad_norm", grad, {"of": "logit"})):
+    medians = common.time_interleaved(
+      {"lattice": lambda fn=fn: fn(lattice),
+       "grid_points": lambda fn=fn: fn(points)},
+      iters=10)
+    for name, median in medians.items():
+      records.append(common.record(f"{kind}_{name}_per_s",
+                                   lattice.num_points / median, "points/s",
+                                   False, {**config, **extra}))
   return records
 
 

@@ -234,7 +234,7 @@ def run_model(path: str | None = None, *, resolution: int = 128,
       seconds, _ = common.time_call(
         lambda s=settings: complete_shapes(
           model, jax.tree.map(lambda x: x[:1], clouds), s),
-        warmup=1, iters=3)
+        warmup=1, iters=5)
       kind = "multires" if multires else "dense"
       records.append(common.record(
         f"{kind}{resolution}_s", seconds, "s", True,

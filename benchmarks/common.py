@@ -69,6 +69,25 @@ def time_call(fn: Callable[[], object], *, warmup: int = 1, iters: int = 5,
   return statistics.median(times), times
 
 
+def time_interleaved(fns: dict[str, Callable[[], object]], *,
+                     warmup: int = 1, iters: int = 10) -> dict[str, float]:
+  """Median wall time of each `fn()`, the calls taken in turns.
+
+  For A/B comparisons on a shared machine: a slow spell hits every
+  candidate alike instead of one of them.
+  """
+  for _ in range(warmup):
+    for fn in fns.values():
+      fn()
+  times = {name: [] for name in fns}
+  for _ in range(iters):
+    for name, fn in fns.items():
+      t0 = time.perf_counter()
+      fn()
+      times[name].append(time.perf_counter() - t0)
+  return {name: statistics.median(t) for name, t in times.items()}
+
+
 def time_first_call(fn: Callable[[], object]) -> float:
   """Wall time of one call, meant for the first (compiling) call."""
   t0 = time.perf_counter()
