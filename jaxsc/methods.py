@@ -1,8 +1,8 @@
 """The four completion methods as scalar fields for grid evaluation.
 
 Each method turns a model's pure queries into two scalar fields of query
-points, batched `(b, c, 3) -> (b, c)` and jitted, whose superlevel sets are
-the predicted regions:
+points, batched `(b, c, 3) -> (b, c)` (or a `Lattice` of `c` points in place
+of the points) and jitted, whose superlevel sets are the predicted regions:
 
   * `occupied`: the occupancy logit (trinary: occupied-vs-rest), region
     `>= logit(tau)`;
@@ -119,8 +119,8 @@ class RegionFields:
       `(logits, grad_norm)`; dropout and VAE `(mean_probs, variance)`,
       each `(b, c)`.
     both: `(params, state, points, reference) -> (occupied, uncertain)`,
-      the two fields from one pass of the network (XLA merges the shared
-      decoder work), for dense grids where both are wanted at every point.
+      the two fields from one call of `outputs`, for dense grids where both
+      are wanted at every point.
   """
 
   prepare: Callable
@@ -157,11 +157,17 @@ def region_fields(functions: OccupancyFunctions, method: str, tau: float,
     functions, method, num_samples, gradient_of)
   rule = {"trinary": _trinary_uncertain, "gradient": _gradient_uncertain,
           "dropout": _variance_uncertain, "vae": _variance_uncertain}[method]
-  uncertain = rule(outputs, tau, tau_u, levels[1])
+  uncertain_of = rule(tau, tau_u, levels[1])
+  occupied_of = _OCCUPIED_OF[method]
+
+  def uncertain(params, state, points, reference):
+    return uncertain_of(outputs(params, state, points), reference)
 
   def both(params, state, points, reference):
-    return (occupied(params, state, points),
-            uncertain(params, state, points, reference))
+    # One pass of the network for both fields (the gradient or the s
+    # sampled passes are not computed twice).
+    out = outputs(params, state, points)
+    return occupied_of(out), uncertain_of(out, reference)
 
   return RegionFields(prepare=prepare, occupied=occupied,
                       uncertain=jax.jit(uncertain), statistic=statistic,
@@ -232,8 +238,7 @@ def _shared(functions: OccupancyFunctions, method: str, num_samples: int,
     prepare, outputs = _deterministic(functions), functions.logits
 
     def occupied(params, field, points):
-      return transforms.class_vs_rest_logit(
-        functions.logits(params, field, points), 1, xnp=jnp)
+      return _occupied_trinary(functions.logits(params, field, points))
 
     statistic = None
   elif method == "gradient":
@@ -247,7 +252,7 @@ def _shared(functions: OccupancyFunctions, method: str, num_samples: int,
     prepare, outputs = _sampled(functions, num_samples)
 
     def occupied(params, fields, points):
-      return measures.logit(outputs(params, fields, points)[0], xnp=jnp)
+      return _occupied_sampled(outputs(params, fields, points))
 
     def statistic(params, fields, points):
       return outputs(params, fields, points)[1]
@@ -264,10 +269,9 @@ def _deterministic(functions: OccupancyFunctions):
   return prepare
 
 
-def _trinary_uncertain(logits_fn, tau, tau_u, level):
-  def uncertain(params, field, points, reference):
+def _trinary_uncertain(tau, tau_u, level):
+  def uncertain(logits, reference):
     del reference
-    logits = logits_fn(params, field, points)
     regions = rules.trinary_rule(logits, tau=tau, tau_u=tau_u, xnp=jnp)
     values = transforms.class_vs_rest_logit(logits, 2, xnp=jnp)
     return rules.masked_field(values, regions.uncertain, level, xnp=jnp)
@@ -275,9 +279,9 @@ def _trinary_uncertain(logits_fn, tau, tau_u, level):
   return uncertain
 
 
-def _gradient_uncertain(with_norm, tau, tau_u, level):
-  def uncertain(params, field, points, reference):
-    logits, norm = with_norm(params, field, points)
+def _gradient_uncertain(tau, tau_u, level):
+  def uncertain(outputs, reference):
+    logits, norm = outputs
     regions = rules.gradient_rule(logits, norm, tau=tau, tau_u=tau_u,
                                   reference=reference, xnp=jnp)
     return rules.masked_field(logits, regions.uncertain, level, xnp=jnp)
@@ -303,12 +307,29 @@ def _sampled(functions, num_samples):
   return prepare, moments
 
 
-def _variance_uncertain(moments, tau, tau_u, level):
-  def uncertain(params, fields, points, reference):
-    mean, variance = moments(params, fields, points)
+def _variance_uncertain(tau, tau_u, level):
+  def uncertain(moments, reference):
+    mean, variance = moments
     regions = rules.variance_rule(mean, variance, tau=tau, tau_u=tau_u,
                                   reference=reference, xnp=jnp)
     return rules.masked_field(measures.logit(mean, xnp=jnp),
                               regions.uncertain, level, xnp=jnp)
 
   return uncertain
+
+
+def _occupied_trinary(logits):
+  return transforms.class_vs_rest_logit(logits, 1, xnp=jnp)
+
+
+def _occupied_gradient(logits_and_norm):
+  return logits_and_norm[0]
+
+
+def _occupied_sampled(moments):
+  return measures.logit(moments[0], xnp=jnp)
+
+
+# The occupied field from a method's `outputs`.
+_OCCUPIED_OF = {"trinary": _occupied_trinary, "gradient": _occupied_gradient,
+                "dropout": _occupied_sampled, "vae": _occupied_sampled}
