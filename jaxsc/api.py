@@ -52,6 +52,12 @@ DEFAULT_NUM_POINTS = 3000
 CHUNK_SIZE = 16384
 BASE_RESOLUTION = 32
 REFERENCE_RESOLUTION = 32
+# Multiresolution also refines coarse cells whose occupancy logits come
+# within this much of the level: a handle thinner than a 32^3 cell shows
+# only as corners just below it. With 1 logit the committed trinary model's
+# multiresolution grids equal its dense ones on test views, for 0.4 % more
+# points (the uncertain fields are masked, flat outside: no margin).
+OCCUPIED_MARGIN = 1.0
 # The official uncertain-mesh filter drops components under 1000 faces at
 # 128^3; face counts scale with the square of the resolution.
 _MIN_FACES_AT_128 = 1000
@@ -538,7 +544,8 @@ class Model:
     clock = time.perf_counter()
     occupied = self._evaluate(
       lambda p: fields.occupied(self.params, state, p),
-      fields.occupied_level, settings, batch_size, base[0])
+      fields.occupied_level, settings, batch_size, base[0],
+      margin=OCCUPIED_MARGIN)
     timings["occupied_grid"] = time.perf_counter() - clock
     clock = time.perf_counter()
     uncertain = self._evaluate(
@@ -559,14 +566,15 @@ class Model:
     return values.reshape(batch_size, -1).mean(axis=1, keepdims=True)
 
   def _evaluate(self, fn, level: float, settings: Settings,
-                batch_size: int, base_values: np.ndarray) -> np.ndarray:
+                batch_size: int, base_values: np.ndarray, *,
+                margin: float = 0.0) -> np.ndarray:
     """`(b, r, r, r)` float32 field values, refined near `level` only,
     from the field's values on the base lattice."""
     return multiresolution.evaluate_multires(
       fn, level, resolution=settings.resolution,
       base_resolution=base_resolution(settings.resolution, True),
       padding=self.padding, chunk_size=CHUNK_SIZE, batch_size=batch_size,
-      base_values=base_values).values
+      margin=margin, base_values=base_values).values
 
   def _result(self, view: _View, occupied: np.ndarray,
               uncertain: np.ndarray, fields, settings: Settings,

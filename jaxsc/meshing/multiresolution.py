@@ -52,16 +52,22 @@ def _lattice(resolution: int, stride: int) -> np.ndarray:
   return np.unique(np.r_[np.arange(0, resolution, stride), resolution - 1])
 
 
-def _straddling(above: np.ndarray) -> np.ndarray:
-  """`(b, n, n, n)` corner signs -> `(b, n-1, n-1, n-1)` cells crossed."""
-  n = above.shape[1]
-  any_above = np.zeros((above.shape[0],) + (n - 1,) * 3, bool)
-  all_above = np.ones_like(any_above)
+def _near_level(values: np.ndarray, level: float, margin: float
+                ) -> np.ndarray:
+  """`(b, n, n, n)` corner values -> `(b, n-1, n-1, n-1)` cells to refine.
+
+  A cell is refined when the range of its corner values comes within
+  `margin` of the level: `max >= level - margin` and `min < level +
+  margin`; with margin 0, exactly the cells whose corners straddle it.
+  """
+  n = values.shape[1]
+  high = np.full((values.shape[0],) + (n - 1,) * 3, -np.inf, values.dtype)
+  low = np.full_like(high, np.inf)
   for dx, dy, dz in itertools.product((0, 1), repeat=3):
-    corner = above[:, dx:n - 1 + dx, dy:n - 1 + dy, dz:n - 1 + dz]
-    any_above |= corner
-    all_above &= corner
-  return any_above & ~all_above
+    corner = values[:, dx:n - 1 + dx, dy:n - 1 + dy, dz:n - 1 + dz]
+    np.maximum(high, corner, out=high)
+    np.minimum(low, corner, out=low)
+  return (high >= level - margin) & (low < level + margin)
 
 
 def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
@@ -173,7 +179,7 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
                       base_resolution: int = 32, padding: float = 1.5,
                       chunk_size: int = 16384,
                       batch_size: int | None = None,
-                      dilation: int = 1,
+                      dilation: int = 1, margin: float = 0.0,
                       base_values: np.ndarray | None = None
                       ) -> MultiresGrid:
   """Evaluates a scalar field on the fine grid, densely only near a level.
@@ -191,6 +197,9 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
     batch_size: number of shapes `b`, or None for an unbatched `fn`.
     dilation: rings of neighbour cells refined around crossed cells; 1
       catches surfaces that cross a cell's faces between its corners.
+    margin: also refine cells whose corner values come within `margin`
+      of the level without crossing it (in `fn`'s units): a part thinner
+      than a coarse cell shows only as corners just below the level.
     base_values: `fn` at `base_points(...)`, `(n, n, n)` (or `(b, n, n, n)`
       with `batch_size`), if already computed; else `fn` evaluates them.
 
@@ -202,6 +211,8 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
   if not isinstance(dilation, int | np.integer) or dilation < 0:
     raise ValueError(f"dilation must be a non-negative integer, got "
                      f"{dilation!r}")
+  if not margin >= 0:
+    raise ValueError(f"margin must be >= 0, got {margin!r}")
   if batch_size is not None and (
       not isinstance(batch_size, int | np.integer) or batch_size < 1):
     raise ValueError(f"batch_size must be None or a positive integer, got "
@@ -222,7 +233,7 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
                        f"{shape[batch_size is None:]}, got {values.shape}")
     values = values.reshape(shape).copy()
   while stride > 1:
-    opened = _straddling(values >= level)
+    opened = _near_level(values, level, margin)
     if dilation:
       opened = scipy.ndimage.binary_dilation(
         opened, np.ones((1, 3, 3, 3), bool), iterations=dilation)

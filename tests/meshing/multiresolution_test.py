@@ -80,6 +80,29 @@ class MultiresTest(absltest.TestCase):
   def test_one_compilation_for_all_levels(self):
     self.assertEqual(self.traces, [(16384, 3)])
 
+  def test_margin_finds_a_rod_thinner_than_a_coarse_cell(self):
+    # A rod along z whose axis lies midway between base lattice columns
+    # (fine index 66, between 64 and 68): its nearest base points are
+    # 2 sqrt(2) voxels away, outside its 1.5-voxel radius.
+    g = grid.VoxelGrid(128, 1.5)
+    centre = float(g.index_to_points(66))
+
+    def rod(points):
+      distance = jnp.linalg.norm(points[..., :2] - centre, axis=-1)
+      return 20.0 * (1.5 * g.voxel_size - distance)
+
+    fn = jax.jit(rod)
+    dense = grid.evaluate_grid(fn, resolution=128, chunk_size=16384)
+    self.assertGreater(int((dense >= 0).sum()), 1000)
+    plain = multiresolution.evaluate_multires(fn, 0.0, chunk_size=16384)
+    self.assertEqual(int((plain.values >= 0).sum()), 0)
+    near = multiresolution.evaluate_multires(fn, 0.0, chunk_size=16384,
+                                             margin=1.0)
+    np.testing.assert_array_equal(near.values >= 0, dense >= 0)
+    self.assertLess(near.num_evaluated, 0.05 * 128**3)
+    with self.assertRaisesRegex(ValueError, "margin"):
+      multiresolution.evaluate_multires(fn, 0.0, margin=-1.0)
+
   def test_uncertain_class_of_a_trinary_field(self):
     fn = jax.jit(lambda p: transforms.class_vs_rest_logit(_trinary(p), 2,
                                                           xnp=jnp))
