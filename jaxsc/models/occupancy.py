@@ -14,8 +14,10 @@ The model protocol (ConvONet, the MC-dropout and VAE voxel nets):
     faster (ConvONet samples its features once per axis). Without it a
     lattice query decodes the lattice's points.
 
-Every query that takes points also takes a `Lattice` in their place and
-returns the per-point outputs of its points, `(b, M, ...)`, x slowest.
+`logits` (and so every field built on it: `methods`, the transforms of
+`jaxsc.uncertainty`) also takes a `Lattice` in place of points and returns
+the outputs at its points, `(b, M, ...)`, x slowest; `logits_and_grad` and
+`sample` take points only.
 
 `occupancy_functions(model)` splits the model once and returns jitted pure
 functions of `(params, ...)` that `nnx.merge` inside, so `jax.grad`,
