@@ -40,8 +40,8 @@ def sample_field(field: FeatureField, unit: jax.Array) -> jax.Array:
   return sum(parts[1:], parts[0])
 
 
-# Where each plane's (a, b) axes sit in an (x, y, z) lattice: the third
-# axis is broadcast.
+# The lattice axis a plane lacks, inserted into its `(b, ma, mb, c)`
+# samples so they broadcast against `(b, mx, my, mz, c)`.
 _PLANE_EXPAND = {"xy": -2, "xz": -3, "yz": -4}
 
 
@@ -71,7 +71,9 @@ def sample_field_lattice(field: FeatureField, cx: jax.Array, cy: jax.Array,
       total = part if total is None else total + part
   if total is None:
     raise ValueError("field holds no grid and no plane to sample")
-  return total
+  shape = (total.shape[0], cx.shape[0], cy.shape[0], cz.shape[0],
+           total.shape[-1])
+  return jnp.broadcast_to(total, shape)  # full even with a single plane
 
 
 class LocalDecoder(nnx.Module):

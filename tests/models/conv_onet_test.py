@@ -9,7 +9,7 @@ import pytest
 from flax import nnx
 
 from jaxsc.models import decoder, factory, occupancy
-from jaxsc.types import PointCloud
+from jaxsc.types import FeatureField, PointCloud
 
 TINY = {"hidden_dim": 4, "feature_dim": 4, "num_blocks": 3,
         "unet_channels": (4, 8), "unet_groups": 2, "unet_depth": 2,
@@ -320,3 +320,19 @@ def test_bad_configs_and_inputs_raise_clear_errors():
                          PointCloud.from_points(jnp.zeros((1, 5, 3))))
   with pytest.raises(ValueError, match="points must be"):
     jax.eval_shape(fns.logits, params, field, jnp.zeros((1, 5, 2)))
+
+
+@pytest.mark.parametrize("planes", [("xz",), ("xy", "yz"),
+                                    ("xy", "xz", "yz")])
+def test_lattice_features_equal_point_features_for_any_planes(planes):
+  rng = np.random.default_rng(5)
+  field = FeatureField(**{p: jnp.asarray(rng.standard_normal((2, 6, 6, 3)),
+                                         jnp.float32) for p in planes})
+  axes = [rng.uniform(-0.3, 1.3, n).astype(np.float32) for n in (4, 3, 5)]
+  got = decoder.sample_field_lattice(field, *axes)
+  grids = np.meshgrid(*axes, indexing="ij")
+  unit = np.broadcast_to(np.stack(grids, -1).reshape(1, -1, 3), (2, 60, 3))
+  want = decoder.sample_field(field, jnp.asarray(unit))
+  assert got.shape == (2, 4, 3, 5, 3)
+  np.testing.assert_allclose(np.asarray(got).reshape(2, 60, 3), want,
+                             atol=1e-5)
