@@ -192,8 +192,12 @@ def occupancy_functions(
 
   Args:
     model: any module of the protocol in this module's docstring.
-    chunk_size: query points decoded at a time (`map_chunks`); results do
-      not depend on it. None decodes all points at once.
+    chunk_size: query points decoded at a time. For points, over the
+      whole batch (`map_chunks` takes `chunk_size // b` points of each of
+      the `b` shapes, `sample` of each pass too); for a `Lattice`, per
+      shape (a block's sampling has fixed costs: thinner blocks for more
+      shapes measured slower here). Results do not depend on it. None
+      decodes all points at once.
 
   Returns:
     `(functions, params)`: the queries and the model state to pass to them.
@@ -207,20 +211,27 @@ def occupancy_functions(
   graphdef, params = nnx.split(model)
   num_classes = int(model.num_classes)
 
+  def per_shape(count: int) -> int | None:
+    # The activations of a whole step stay in cache however many shapes
+    # (or stochastic passes) share it.
+    return None if chunk_size is None else max(1, chunk_size // count)
+
   def encode(params, cloud: PointCloud, key=None) -> FeatureField:
     return nnx.merge(graphdef, params).encode(cloud, key=key)
 
   def logits(params, field: FeatureField, points) -> jax.Array:
     model = nnx.merge(graphdef, params)
+    batch = jax.tree.leaves(field)[0].shape[0]
     if not isinstance(points, Lattice):
-      return map_chunks(lambda p: model.decode(field, p), points, chunk_size)
+      return map_chunks(lambda p: model.decode(field, p), points,
+                        per_shape(batch))
     if hasattr(model, "decode_lattice"):
       return map_lattice(lambda lat: model.decode_lattice(field, lat),
                          points, chunk_size)
-    batch = jax.tree.leaves(field)[0].shape[0]
     flat = jnp.broadcast_to(points.points(xnp=jnp),
                             (batch, points.num_points, 3))
-    return map_chunks(lambda p: model.decode(field, p), flat, chunk_size)
+    return map_chunks(lambda p: model.decode(field, p), flat,
+                      per_shape(batch))
 
   def logits_and_grad(params, field, points, of="logit", class_index=1):
     if of not in _OF:
@@ -238,7 +249,7 @@ def occupancy_functions(
       grad, out = jax.grad(total, has_aux=True)(points)
       return out, grad
 
-    return map_chunks(chunk, points, chunk_size)
+    return map_chunks(chunk, points, per_shape(points.shape[0]))
 
   def sample(params, cloud: PointCloud, points, keys):
     model = nnx.merge(graphdef, params)
@@ -247,7 +258,7 @@ def occupancy_functions(
       field = model.encode(cloud, key=key)
       return map_chunks(
         lambda p: probabilities(model.decode(field, p), num_classes),
-        points, chunk_size)
+        points, per_shape(keys.shape[0] * points.shape[0]))
 
     probs = jax.vmap(one)(keys)
     if probs.shape[0] < 2:
