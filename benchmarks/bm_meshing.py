@@ -244,7 +244,7 @@ def run_model(path: str | None = None, *, resolution: int = 128,
       batch = jax.tree.map(lambda x, b=b: x[:b], clouds)
       seconds, _ = common.time_call(
         lambda batch=batch: complete_shapes(model, batch, settings),
-        warmup=1, iters=1)
+        warmup=1, iters=3)
       records.append(common.record(
         f"complete_shapes_per_s_b{b}", b / seconds, "shapes/s", False,
         dict(config, multires=True, batch_size=b)))
