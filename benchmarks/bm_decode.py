@@ -88,8 +88,7 @@ def run_lattice(model) -> list[dict]:
   field, _ = make_inputs(fns, params)
   axis = jnp.asarray(grid.VoxelGrid(128, 1.5).axis())
   lattice = Lattice(x=axis[61:67], y=axis, z=axis)
-  points = jnp.broadcast_to(lattice.points(xnp=jnp),
-                            (1, lattice.num_points, 3))
+  points = lattice.points(xnp=jnp, batch=1)
   norm = jax.jit(transforms.value_and_grad_norm(fns.logits))
   config = {"arch": "conv_onet_grid", "points_per_call": lattice.num_points,
             "lattice": "6 x 128 x 128 voxel centres", "chunk_size": 4096}

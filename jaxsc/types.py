@@ -104,7 +104,12 @@ class Lattice:
     mx, my, mz = self.shape
     return mx * my * mz
 
-  def points(self, xnp=np) -> Array:
-    """`(mx * my * mz, 3)` points, x slowest; `xnp` numpy or jax.numpy."""
+  def points(self, xnp=np, batch: int | None = None) -> Array:
+    """`(mx * my * mz, 3)` points, x slowest, or with `batch` the same
+    points for each of `batch` shapes, `(batch, mx * my * mz, 3)`; `xnp`
+    numpy or jax.numpy."""
     grids = xnp.meshgrid(self.x, self.y, self.z, indexing="ij")
-    return xnp.stack(grids, axis=-1).reshape(-1, 3)
+    points = xnp.stack(grids, axis=-1).reshape(-1, 3)
+    if batch is None:
+      return points
+    return xnp.broadcast_to(points, (batch, *points.shape))

@@ -33,6 +33,25 @@ def _corner_offsets(d: int) -> np.ndarray:
   return np.array(list(itertools.product((0, 1), repeat=d)), np.int32)
 
 
+def _axis_taps(coords: jax.Array, r: int):
+  """Per-axis linear interpolation taps at unit coordinates of any shape.
+
+  Returns:
+    `(lower, upper, w_lower, w_upper)`, each shaped like `coords`: clipped
+    cell indices and their weights, zero for a cell outside `[0, r - 1]`
+    (zero padding).
+  """
+  u = coords * (r - 1)
+  lower = jnp.floor(u)
+  frac = u - lower
+  lower = lower.astype(jnp.int32)
+  upper = lower + 1
+  w_lower = jnp.where((lower >= 0) & (lower <= r - 1), 1.0 - frac, 0.0)
+  w_upper = jnp.where((upper >= 0) & (upper <= r - 1), frac, 0.0)
+  return (jnp.clip(lower, 0, r - 1), jnp.clip(upper, 0, r - 1), w_lower,
+          w_upper)
+
+
 def _interpolate(features: jax.Array, coords: jax.Array) -> jax.Array:
   """Multilinear interpolation with zero padding, d = coords.shape[-1]."""
   d = coords.shape[-1]
@@ -46,19 +65,14 @@ def _interpolate(features: jax.Array, coords: jax.Array) -> jax.Array:
   flat = features.reshape(count * r**d, channels)
   coords = coords.reshape(count, m, d)
 
-  u = coords * (r - 1)
-  lower = jnp.floor(u)
-  frac = u - lower
-  offsets = jnp.asarray(_corner_offsets(d))  # (k, d), k = 2^d corners
-  corner = lower.astype(jnp.int32)[:, :, None, :] + offsets[None, None]
-  inside = jnp.all((corner >= 0) & (corner <= r - 1), axis=-1)
-  # Per-axis weight is frac at the upper corner, 1 - frac at the lower one.
-  upper = offsets[None, None].astype(bool)
-  f = frac[:, :, None, :]
-  weight = jnp.prod(jnp.where(upper, f, 1.0 - f), axis=-1)
-  weight = jnp.where(inside, weight, 0.0)
+  # Corner k takes, per axis, the lower or the upper tap of that axis; its
+  # weight is the product of the axes' tap weights (zero outside).
+  lower, upper, w_lower, w_upper = (t[:, :, None, :]
+                                    for t in _axis_taps(coords, r))
+  is_upper = jnp.asarray(_corner_offsets(d), bool)[None, None]  # (k, d)
+  corner = jnp.where(is_upper, upper, lower)
+  weight = jnp.prod(jnp.where(is_upper, w_upper, w_lower), axis=-1)
 
-  corner = jnp.clip(corner, 0, r - 1)
   index = corner[..., d - 1]
   for axis in range(d - 2, -1, -1):
     index = index * r + corner[..., axis]
@@ -100,24 +114,6 @@ def sample_plane(plane: jax.Array, coords: jax.Array) -> jax.Array:
   if coords.shape[-1] != 2:
     raise ValueError(f"coords must be (..., m, 2), got {coords.shape}")
   return _interpolate(plane, coords)
-
-
-def _axis_taps(coords: jax.Array, r: int):
-  """Per-axis linear interpolation taps at `(n,)` unit coordinates.
-
-  Returns:
-    `(lower, upper, w_lower, w_upper)`, each `(n,)`: clipped cell indices
-    and their weights, zero for a cell outside `[0, r - 1]` (zero padding).
-  """
-  u = coords * (r - 1)
-  lower = jnp.floor(u)
-  frac = u - lower
-  lower = lower.astype(jnp.int32)
-  upper = lower + 1
-  w_lower = jnp.where((lower >= 0) & (lower <= r - 1), 1.0 - frac, 0.0)
-  w_upper = jnp.where((upper >= 0) & (upper <= r - 1), frac, 0.0)
-  return (jnp.clip(lower, 0, r - 1), jnp.clip(upper, 0, r - 1), w_lower,
-          w_upper)
 
 
 def _interpolate_axis(features: jax.Array, axis: int,

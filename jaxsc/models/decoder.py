@@ -142,8 +142,7 @@ class LocalDecoder(nnx.Module):
             for v in (lattice.x, lattice.y, lattice.z)]
     feature = sample_field_lattice(field, *unit)
     b, c = feature.shape[0], feature.shape[-1]
-    points = jnp.broadcast_to(lattice.points(xnp=jnp).astype(feature.dtype),
-                              (b, lattice.num_points, 3))
+    points = lattice.points(xnp=jnp, batch=b).astype(feature.dtype)
     return self._mlp(feature.reshape(b, -1, c), points)
 
   def _mlp(self, feature: jax.Array, points: jax.Array) -> jax.Array:

@@ -228,10 +228,8 @@ def occupancy_functions(
     if hasattr(model, "decode_lattice"):
       return map_lattice(lambda lat: model.decode_lattice(field, lat),
                          points, chunk_size)
-    flat = jnp.broadcast_to(points.points(xnp=jnp),
-                            (batch, points.num_points, 3))
-    return map_chunks(lambda p: model.decode(field, p), flat,
-                      per_shape(batch))
+    return map_chunks(lambda p: model.decode(field, p),
+                      points.points(xnp=jnp, batch=batch), per_shape(batch))
 
   def logits_and_grad(params, field, points, of="logit", class_index=1):
     if of not in _OF:

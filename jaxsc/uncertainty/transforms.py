@@ -86,12 +86,11 @@ def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
 def _lattice_grad(fn: Callable, lattice: Lattice):
   """`(fn(lattice), (..., M, 3) gradient)` of a lattice function."""
   logits, tangent = jax.linearize(fn, lattice)
-  ones = [jnp.ones_like(lattice.x), jnp.ones_like(lattice.y),
-          jnp.ones_like(lattice.z)]
-  zeros = [jnp.zeros_like(v) for v in ones]
-  axes = [Lattice(*[ones[i] if i == a else zeros[i] for i in range(3)])
-          for a in range(3)]
-  return logits, jnp.stack([tangent(t) for t in axes], axis=-1)
+  axes = (lattice.x, lattice.y, lattice.z)
+  # Tangent a: ones along axis a, zeros along the other two.
+  shifts = [Lattice(*(jnp.full_like(v, float(i == a))
+                      for i, v in enumerate(axes))) for a in range(3)]
+  return logits, jnp.stack([tangent(t) for t in shifts], axis=-1)
 
 
 def mean_and_variance(sample_fn: Callable, num_samples: int = 20
