@@ -6,6 +6,10 @@ over the destination only when it is complete, so an interrupted run leaves
 the previous file, or none, but never a partial one. Temporary names are
 `.<name>.<random><suffix>` (suffix `.tmp` by default), which the dataset
 writer's clean-up of `*.tmp` files recognises.
+
+Files get the mode any new file gets (0666 less the umask), as `open` would
+give them, not the owner-only 0600 of `tempfile.mkstemp`: the rename keeps
+the temporary's mode, and datasets or checkpoints are often shared.
 """
 
 from __future__ import annotations
@@ -13,8 +17,32 @@ from __future__ import annotations
 import contextlib
 import os
 import pathlib
-import tempfile
+import secrets
 from collections.abc import Iterator
+
+# Random bytes (hex) in a temporary name; a collision is retried.
+_RANDOM_BYTES = 6
+_ATTEMPTS = 100
+
+
+def _create_temporary(folder: pathlib.Path, prefix: str, suffix: str) -> str:
+  """Creates a new empty file in `folder` and returns its name.
+
+  `os.open` with mode 0o666 lets the kernel apply the umask (and a default
+  ACL), so no code reads the umask: `os.umask` can only be read by setting
+  it, which races with files other threads create meanwhile. O_EXCL makes
+  the name ours, as `tempfile.mkstemp` does.
+  """
+  flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+  for _ in range(_ATTEMPTS):
+    name = folder / f"{prefix}{secrets.token_hex(_RANDOM_BYTES)}{suffix}"
+    try:
+      os.close(os.open(name, flags, 0o666))
+    except FileExistsError:
+      continue
+    return str(name)
+  raise FileExistsError(f"no free temporary name in {folder} after "
+                        f"{_ATTEMPTS} attempts")
 
 
 @contextlib.contextmanager
@@ -23,21 +51,21 @@ def replacing(path: str | os.PathLike, suffix: str = ".tmp"
   """A temporary name to write, renamed over `path` if the block succeeds.
 
   Args:
-    path: the destination; its folder is created if missing.
+    path: the destination; its folder is created if missing (mode 0777
+      less the umask, like `mkdir`).
     suffix: ending of the temporary name, for writers that append their
       own extension otherwise (`np.savez` wants ".npz", `np.save` ".npy").
 
   Yields:
-    The temporary file's name (the file exists and is empty).
+    The temporary file's name (the file exists and is empty, with mode
+    0666 less the umask, which the rename keeps).
 
   On any exception inside the block the temporary file is removed, the
   destination is left as it was, and the exception propagates.
   """
   path = pathlib.Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix,
-                             dir=path.parent)
-  os.close(fd)
+  tmp = _create_temporary(path.parent, f".{path.name}.", suffix)
   try:
     yield tmp
     os.replace(tmp, path)

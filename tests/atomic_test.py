@@ -27,3 +27,27 @@ def test_failed_write_keeps_the_old_file(tmp_path):
       raise RuntimeError("disk full")
   assert path.read_bytes() == b"old"
   assert os.listdir(tmp_path) == ["model.npz"]
+
+
+@pytest.fixture
+def umask():
+  """Sets the process umask for one test and restores it afterwards."""
+  old = os.umask(0o022)
+  yield lambda mask: os.umask(mask)
+  os.umask(old)
+
+
+@pytest.mark.parametrize("mask,file_mode,dir_mode", [
+  (0o022, 0o644, 0o755), (0o002, 0o664, 0o775), (0o077, 0o600, 0o700)],
+  ids=["umask022", "umask002", "umask077"])
+def test_files_get_the_mode_of_a_new_file(tmp_path, umask, mask, file_mode,
+                                          dir_mode):
+  # mkstemp's 0600 survived the rename: shared datasets were unreadable.
+  umask(mask)
+  path = tmp_path / "made" / "out.txt"
+  atomic.write_text(path, "x")
+  with atomic.replacing(tmp_path / "made" / "a.npz", suffix=".tmp.npz") as t:
+    assert os.stat(t).st_mode & 0o777 == file_mode
+  assert os.stat(path).st_mode & 0o777 == file_mode
+  assert os.stat(tmp_path / "made" / "a.npz").st_mode & 0o777 == file_mode
+  assert os.stat(path.parent).st_mode & 0o777 == dir_mode
