@@ -7,7 +7,8 @@ TensorFlow) go to `workdir/tensorboard`. The console gets one progress line
 per log step with steps/s and the time left.
 
 A resumed run first drops whatever the interrupted run logged after its last
-checkpoint, so every step appears once.
+checkpoint, so every step appears once, and the half line a kill during a
+write leaves.
 """
 
 from __future__ import annotations
@@ -27,23 +28,60 @@ METRICS_FILE = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"
 
 
+def _read_records(path: str) -> tuple[list[tuple[str, dict]], bool]:
+  """The complete records of a metrics file, and whether it has a tail.
+
+  A run killed while writing leaves its last line without the newline
+  (half a JSON object, or the NUL bytes a crash of the file system leaves):
+  that tail is not a record and is ignored, never parsed. A complete line
+  that is not JSON is damage nothing here explains, and raises.
+
+  Returns:
+    `[(line, record)]` for the newline-terminated lines (newline included),
+    and True if bytes follow the last newline.
+
+  Raises:
+    ValueError: naming the file and line of a complete line that is not a
+      JSON object.
+  """
+  with open(path, "rb") as f:
+    *lines, tail = f.read().split(b"\n")
+  out = []
+  for number, raw in enumerate(lines, 1):
+    if not raw.strip():
+      continue
+    try:
+      record = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+      raise ValueError(f"{path}: line {number} is not a JSON record ({e}); "
+                       "move the file away to start a new log") from e
+    out.append((raw.decode() + "\n", record))
+  return out, bool(tail)
+
+
 def read_metrics(workdir: str) -> list[dict]:
-  """The records of `workdir/metrics.jsonl`, oldest first."""
+  """The records of `workdir/metrics.jsonl`, oldest first.
+
+  A partial last line (a killed run's, or one being written now) is left
+  out.
+  """
   path = os.path.join(workdir, METRICS_FILE)
   if not os.path.exists(path):
     return []
-  with open(path) as f:
-    return [json.loads(line) for line in f if line.strip()]
+  return [record for _, record in _read_records(path)[0]]
 
 
 def _truncate_after(path: str, step: int) -> None:
-  """Drops records of steps after `step`, atomically."""
+  """Drops records of steps after `step` and a partial last line, atomically.
+
+  The partial line must go before appending: the next record would
+  otherwise continue it, and the file would hold a line that is not JSON.
+  """
   if not os.path.exists(path):
     return
-  with open(path) as f:
-    lines = [line for line in f if line.strip()]
-  kept = [line for line in lines if json.loads(line)["step"] <= step]
-  if len(kept) == len(lines):
+  records, partial = _read_records(path)
+  kept = [line for line, record in records if record["step"] <= step]
+  if len(kept) == len(records) and not partial:
     return
   atomic.write_text(path, "".join(kept))
 

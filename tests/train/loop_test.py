@@ -176,6 +176,33 @@ class LogsTest(absltest.TestCase):
     self.assertEqual([r["step"] for r in records], [1, 2, 3, 4])
     self.assertEqual(records[-1]["loss"], 0.2)
 
+  def test_resume_drops_a_half_written_last_line(self):
+    # A run killed inside a write leaves half a record and no newline.
+    workdir = tempfile.mkdtemp()
+    self.addCleanup(shutil.rmtree, workdir)
+    first = logs.MetricLogs(workdir, start_step=0, total_steps=9)
+    for step in range(1, 4):
+      first.write(step, "train", {"loss": 1.0 / step})
+    first.close()
+    path = os.path.join(workdir, logs.METRICS_FILE)
+    with open(path, "a") as f:
+      f.write('{"step": 4, "split": "tr')
+    self.assertEqual([r["step"] for r in logs.read_metrics(workdir)],
+                     [1, 2, 3])
+    resumed = logs.MetricLogs(workdir, start_step=3, total_steps=9)
+    resumed.write(4, "train", {"loss": 0.2})
+    resumed.close()
+    with open(path) as f:
+      lines = f.read().splitlines()
+    self.assertEqual([json.loads(line)["step"] for line in lines],
+                     [1, 2, 3, 4])
+    # Even with nothing after the checkpoint to drop, the tail goes.
+    with open(path, "ab") as f:
+      f.write(b"\0\0\0")
+    logs.MetricLogs(workdir, start_step=4, total_steps=9).close()
+    with open(path, "rb") as f:
+      self.assertTrue(f.read().endswith(b'"loss": 0.2}\n'))
+
   def test_progress_line_has_rate_and_time_left(self):
     progress = logs.Progress(start_step=0, total_steps=100)
     progress.update(10)
