@@ -31,11 +31,13 @@ the pipeline maps them to a view's frame with `object_to_world`,
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import threading
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -281,10 +283,14 @@ class Dataset:
     self._lock = threading.RLock()
     self._shards: collections.OrderedDict = collections.OrderedDict()
     self._objects: collections.OrderedDict = collections.OrderedDict()
+    # Threads reading each open reader outside the lock (`view`): a reader
+    # the cache evicts is closed by its last user, not under a reader's
+    # feet (a closed zip reads as a corrupt shard).
+    self._users: collections.Counter = collections.Counter()
 
   def __getstate__(self) -> dict:
     state = dict(self.__dict__)
-    for name in ("_lock", "_shards", "_objects"):
+    for name in ("_lock", "_shards", "_objects", "_users"):
       del state[name]
     return state
 
@@ -316,9 +322,25 @@ class Dataset:
     return (objects[:, None] * self.views_per_object
             + views[None, :]).ravel()
 
-  def _reader(self, obj: int) -> shard_lib.ShardReader:
+  @contextlib.contextmanager
+  def _reader(self, obj: int) -> Iterator[shard_lib.ShardReader]:
+    """Object `obj`'s open reader, kept open until the block ends.
+
+    Members are read outside the lock so that threads read in parallel;
+    the count of users keeps an evicted reader open until they are done.
+    """
     with self._lock:
-      return self._open(obj)
+      reader = self._open(obj)
+      self._users[reader] += 1
+    try:
+      yield reader
+    finally:
+      with self._lock:
+        self._users[reader] -= 1
+        if not self._users[reader]:
+          del self._users[reader]
+          if self._shards.get(obj) is not reader:
+            reader.close()
 
   def _open(self, obj: int) -> shard_lib.ShardReader:
     if obj in self._shards:
@@ -333,7 +355,11 @@ class Dataset:
       raise DatasetError(f"{path}: shard belongs to another dataset config")
     self._shards[obj] = reader
     if len(self._shards) > self._max_open:
-      self._shards.popitem(last=False)[1].close()
+      evicted = self._shards.popitem(last=False)[1]
+      # One in use is closed by its last user (`_reader`).
+      if not self._users[evicted]:
+        del self._users[evicted]
+        evicted.close()
     return reader
 
   def object(self, obj: int) -> ObjectRecord:
@@ -359,7 +385,12 @@ class Dataset:
   def view(self, index: int) -> ViewRecord:
     """The stored view of global index `index`."""
     obj, j = divmod(int(index), self.views_per_object)
-    reader = self._reader(obj)
+    with self._reader(obj) as reader:
+      return self._read_view(reader, obj, j)
+
+  @staticmethod
+  def _read_view(reader: shard_lib.ShardReader, obj: int,
+                 j: int) -> ViewRecord:
     if j >= reader.meta["num_views"]:
       raise DatasetError(f"{reader.path}: object {obj} has no view {j} "
                          f"({reader.meta.get('refused', 'no views')})")

@@ -1,5 +1,6 @@
 """Tests of the on-disk dataset: writer, reader, manifest, splits, resume."""
 
+import concurrent.futures
 import json
 import os
 import shutil
@@ -76,6 +77,25 @@ def test_objects_are_procedural_mugs_with_handles(reference):
     assert objects.make_shape(source).handle_mesh is not None
   assert objects.object_sources(3, 5, None, "z", True) == (
     dataset.read_manifest(reference)["sources"])
+
+
+def test_threads_read_views_while_the_cache_evicts(reference):
+  # One open shard for three objects: nearly every read evicts the reader
+  # another thread is reading, which used to read as a corrupt shard.
+  serial = dataset.Dataset(reference)
+  expected = [serial.view(i) for i in range(9)]
+  ds = dataset.Dataset(reference, max_open=1)
+  orders = np.random.default_rng(0).integers(0, 9, (6, 50))
+
+  def read(indices):
+    for i in indices:
+      got, want = ds.view(i), expected[i]
+      for name in ("points", "normals", "uncertain", "world_to_camera"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+
+  with concurrent.futures.ThreadPoolExecutor(len(orders)) as pool:
+    list(pool.map(read, orders))
+  assert not ds._users and len(ds._shards) == 1
 
 
 def test_splits_partition_views_and_objects(reference):
