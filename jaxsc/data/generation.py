@@ -9,17 +9,21 @@ Resumable and safe to kill: every shard depends only on the config and its
 object index (seeds derive from both, never from worker order), appears
 atomically under its final name (`shard.write_shard`), and is validated and
 kept on restart. The manifest says `complete: false` until the last shard is
-in, so readers refuse a dataset whose generation has not finished.
+in, so readers refuse a dataset whose generation has not finished. A resume
+refuses meshes whose bytes differ from those the first run hashed, and one
+run at a time writes a folder (`exclusive`).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import fcntl
 import glob
 import multiprocessing
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import tqdm
@@ -34,6 +38,8 @@ from jaxsc.shapes.occupancy import OccupancyOracle
 # Mixed into the per-object seed sequence so its streams differ from the
 # ones that pick procedural mug seeds.
 _OBJECT_STREAM = 0x6F626A
+# Held by the run writing a folder (`exclusive`).
+LOCK_FILE = ".lock"
 
 
 def build_object(config: DatasetConfig, index: int,
@@ -179,6 +185,7 @@ def _start_manifest(root: str, config: DatasetConfig,
       raise DatasetError(
         f"{path}: this directory holds a dataset of another config; pass "
         "the same flags to resume it, or a new --output")
+    _check_sources(path, manifest.get("sources", []), sources)
     return manifest
   manifest = {"format": dataset_lib.FORMAT,
               "format_version": dataset_lib.FORMAT_VERSION,
@@ -187,6 +194,42 @@ def _start_manifest(root: str, config: DatasetConfig,
               "complete": False, "sources": sources}
   dataset_lib.write_json(path, manifest)
   return manifest
+
+
+def _check_sources(path: str, recorded: list[dict],
+                   sources: list[dict]) -> None:
+  """Refuses to resume when the objects are not those the run started with.
+
+  The config (hence its hash) names the mesh directory, not its content:
+  a file edited, added or removed since the first run would pair kept
+  shards with other meshes. Refusing, rather than regenerating what
+  changed, keeps a resumed dataset what an uninterrupted run over one set
+  of meshes gives, and leaves the choice of meshes to the user.
+
+  Raises:
+    DatasetError: naming the first object whose source differs.
+  """
+  if recorded == sources:
+    return
+  for index in range(max(len(recorded), len(sources))):
+    old = recorded[index] if index < len(recorded) else None
+    new = sources[index] if index < len(sources) else None
+    if old == new:
+      continue
+    if old and new and old.get("path") == new.get("path") and (
+        "sha256" in old):
+      what = (f"mesh file {new['path']} changed since this generation "
+              f"started (SHA-256 {old['sha256'][:12]}... then, "
+              f"{new['sha256'][:12]}... now)")
+    elif old and new and old.get("path") == new.get("path"):
+      what = (f"it was started by a jaxsc that records no mesh hashes, so "
+              f"{new['path']} cannot be checked")
+    else:
+      what = (f"the mesh directory changed: object {index} was "
+              f"{objects.describe(old)}, now {objects.describe(new)}")
+    raise DatasetError(
+      f"{path}: {what}; kept shards would not match their meshes. Restore "
+      "the meshes the run started with, or write to a new --output")
 
 
 def _split_counts(total: int, fractions) -> list[int]:
@@ -237,9 +280,44 @@ def write_dataset(root: str, config: DatasetConfig, workers: int = 2,
     The final manifest.
 
   Raises:
-    DatasetError: if `root` holds a dataset of another config.
+    DatasetError: if `root` holds a dataset of another config or of other
+      meshes, or another run is writing it.
   """
   os.makedirs(os.path.join(root, dataset_lib.OBJECTS_DIR), exist_ok=True)
+  with exclusive(root):
+    return _write_locked(root, config, workers, progress, on_shard)
+
+
+@contextlib.contextmanager
+def exclusive(root: str) -> Iterator[None]:
+  """Holds `root/.lock` so that one writer at a time works in `root`.
+
+  Two runs on one folder would delete each other's temporary files and
+  write the same shards. `flock` belongs to the open file, so the kernel
+  drops it when its holder dies, even by SIGKILL: no stale lock to clear.
+  The file itself stays (removing it would race with the next taker).
+
+  Raises:
+    DatasetError: if another open file (another run) holds the lock.
+  """
+  path = os.path.join(root, LOCK_FILE)
+  fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+  try:
+    try:
+      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+      raise DatasetError(
+        f"{root}: another `jaxsc data` run is writing this folder (it holds "
+        f"{path}); wait for it to end or use another --output") from None
+    yield
+  finally:
+    os.close(fd)  # Closing releases the lock.
+
+
+def _write_locked(root: str, config: DatasetConfig, workers: int,
+                  progress: bool,
+                  on_shard: Callable[[int], None] | None) -> dict:
+  """`write_dataset`'s work, with `root`'s lock held."""
   sources = objects.object_sources(config.num_objects, config.seed,
                                    config.mesh_dir, config.up,
                                    config.require_handle)

@@ -1,9 +1,11 @@
 """Which objects a dataset holds, and how to rebuild each one's shape.
 
 An object's *source* is a small JSON dict: `{"kind": "procedural_mug",
-"seed": s}` or `{"kind": "mesh_file", "path": p, "up": a}`. Sources are
-fixed before any shard is written, stored in the shard headers and the
-manifest, and are all an evaluator needs to rebuild the ground-truth mesh.
+"seed": s}` or `{"kind": "mesh_file", "path": p, "up": a, "sha256": h}`.
+Sources are fixed before any shard is written, stored in the shard headers
+and the manifest, and are all an evaluator needs to rebuild the ground-truth
+mesh. A path alone does not identify a mesh (files get edited or replaced
+between a killed run and its resume), hence the SHA-256 of its bytes.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import pathlib
 
 import numpy as np
 
+from jaxsc.data.shard import DatasetError, file_sha256
 from jaxsc.shapes import meshes, mugs
 from jaxsc.shapes.shape import Shape
 
@@ -70,14 +73,27 @@ def object_sources(num_objects: int, seed: int, mesh_dir: str | None,
     require_handle: procedural only, see `procedural_seed`.
 
   Returns:
-    One source dict per object.
+    One source dict per object; a mesh file's holds the SHA-256 of its
+    bytes now.
   """
   if mesh_dir is None:
     return [{"kind": "procedural_mug",
              "seed": procedural_seed(seed, i, require_handle)}
             for i in range(num_objects)]
-  return [{"kind": "mesh_file", "path": os.path.abspath(p), "up": up}
+  return [{"kind": "mesh_file", "path": os.path.abspath(p), "up": up,
+           "sha256": file_sha256(p)}
           for p in mesh_files(mesh_dir)[:num_objects]]
+
+
+def describe(source: dict | None) -> str:
+  """A source in words, for error messages."""
+  if source is None:
+    return "no object"
+  if source.get("kind") == "mesh_file":
+    return f"mesh file {source.get('path')}"
+  if source.get("kind") == "procedural_mug":
+    return f"procedural mug seed {source.get('seed')}"
+  return f"source {source}"
 
 
 def make_shape(source: dict) -> Shape:
@@ -85,11 +101,19 @@ def make_shape(source: dict) -> Shape:
 
   Raises:
     ValueError: for an unknown kind; `meshes.MeshError` for a mesh file
-      that cannot be read or repaired.
+      that cannot be read or repaired; `DatasetError` for a mesh file whose
+      bytes differ from the source's SHA-256 (ground truth built from it
+      would not be the dataset's).
   """
   kind = source.get("kind")
   if kind == "procedural_mug":
     return mugs.make_mug(int(source["seed"]))
   if kind == "mesh_file":
-    return meshes.load_mesh(source["path"], up=source["up"])
+    path, expected = source["path"], source.get("sha256")
+    # A missing file stays load_mesh's MeshError (a refused object).
+    if expected is not None and os.path.isfile(path) and (
+        file_sha256(path) != expected):
+      raise DatasetError(f"{path}: mesh file changed since its dataset "
+                         "recorded it (SHA-256 differs)")
+    return meshes.load_mesh(path, up=source["up"])
   raise ValueError(f"unknown object source kind {kind!r}")
