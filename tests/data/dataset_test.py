@@ -166,6 +166,56 @@ def test_killed_command_resumes_to_the_same_dataset(reference, tmp_path):
   assert not [f for f in os.listdir(shards) if not f.endswith(".npz")]
 
 
+# Runs the writer and SIGKILLs it halfway through one shard member's bytes,
+# flushed so the partial temporary file is on disk as a real kill leaves it.
+_KILL_MID_SHARD = """
+import json, os, signal, sys, zipfile
+import numpy as np
+from jaxsc.data import generation, shard
+from jaxsc.data.dataset import DatasetConfig
+root, config, kill_at = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
+write, calls = shard._write_member, [0]
+def dying(zf, name, array):
+  calls[0] += 1
+  if calls[0] < kill_at:
+    return write(zf, name, array)
+  data = np.ascontiguousarray(array).tobytes()
+  with zf.open(zipfile.ZipInfo(name + ".npy"), "w", force_zip64=True) as g:
+    g.write(data[:max(1, len(data) // 2)])
+    zf.fp.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+shard._write_member = dying
+generation.write_dataset(root, DatasetConfig.from_json(config), workers=1,
+                         progress=False)
+"""
+
+
+def test_writer_killed_inside_a_shard_resumes_to_the_same_dataset(
+    reference, tmp_path):
+  root = str(tmp_path / "killed")
+  with shard.ShardReader(os.path.join(reference,
+                                      dataset.shard_name(0))) as reader:
+    members = len(reader.names)
+  # Object 0 is written; object 1 dies inside its middle member.
+  kill_at = members + members // 2
+  process = subprocess.run(
+    [sys.executable, "-c", _KILL_MID_SHARD, root,
+     json.dumps(_TINY.to_json()), str(kill_at)], stderr=subprocess.PIPE)
+  assert process.returncode == -signal.SIGKILL, process.stderr.decode()
+  shards = os.path.join(root, dataset.OBJECTS_DIR)
+  left = sorted(os.listdir(shards))
+  assert left[0].startswith(".obj_00001.npz.") and left[0].endswith(".tmp")
+  assert left[1:] == ["obj_00000.npz"]
+  written = []
+  manifest = generation.write_dataset(root, _TINY, workers=1, progress=False,
+                                      on_shard=written.append)
+  assert written == [1, 2]
+  assert _hashes(root) == _hashes(reference)
+  assert manifest["splits"] == dataset.read_manifest(reference)["splits"]
+  assert sorted(os.listdir(shards)) == [
+    os.path.basename(dataset.shard_name(i)) for i in range(3)]
+
+
 def _copy(reference, tmp_path):
   root = str(tmp_path / "copy")
   shutil.copytree(reference, root)
