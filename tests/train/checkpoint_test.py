@@ -3,6 +3,9 @@
 import glob
 import os
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
 
 import jax
@@ -44,6 +47,33 @@ def _abstract(tree, mesh):
 def _assert_trees_equal(a, b):
   jax.tree.map(lambda x, y: np.testing.assert_array_equal(
     np.asarray(x), np.asarray(y)), a, b)
+
+
+# Saves step 5 (what CheckpointTest.setUp builds), then starts step 10 and
+# SIGKILLs itself at the first rename under step 10's temporary directory:
+# some of its items are written, none committed.
+_KILLED_SAVE = """
+import os, signal, sys
+sys.path.insert(0, sys.argv[1])
+import checkpoint_test as t
+from orbax.checkpoint._src.path import async_path
+from jaxsc.train import checkpoint, config as config_lib
+config = config_lib.load_config(t._TINY)
+state, _ = t._setup(config)
+state = state.replace(step=state.step + 5)
+ckpts = checkpoint.Checkpoints(sys.argv[2], keep=1)
+ckpts.save(5, state, {"data": {"next_index": 5}}, config)
+ckpts.wait()
+rename = async_path.rename
+async def dying(src, dst):
+  if "10.orbax-checkpoint-tmp" in str(src):
+    os.kill(os.getpid(), signal.SIGKILL)
+  return await rename(src, dst)
+async_path.rename = dying
+ckpts.save(10, state.replace(step=state.step + 5),
+           {"data": {"next_index": 10}}, config)
+ckpts.wait()
+"""
 
 
 class CheckpointTest(absltest.TestCase):
@@ -140,6 +170,33 @@ class CheckpointTest(absltest.TestCase):
       f.truncate(10)
     with self.assertRaisesRegex(checkpoint.CheckpointError, "corrupt"):
       self._restore()
+
+  def test_save_killed_midway_keeps_the_previous_checkpoint(self):
+    # keep=1: the step-5 checkpoint must outlive every moment of the
+    # step-10 save, since the kill may come before step 10 is committed.
+    process = subprocess.run(
+      [sys.executable, "-c", _KILLED_SAVE, os.path.dirname(__file__),
+       self.workdir], stderr=subprocess.PIPE)
+    self.assertEqual(process.returncode, -signal.SIGKILL,
+                     process.stderr.decode()[-2000:])
+    root = os.path.join(self.workdir, checkpoint.CHECKPOINT_DIR)
+    self.assertTrue([n for n in os.listdir(root) if n.startswith("10.")],
+                    "the kill should leave step 10's temporary directory")
+    ckpts = checkpoint.Checkpoints(self.workdir, keep=1)
+    self.addCleanup(ckpts.close)
+    self.assertEqual(ckpts.latest_step(), 5)
+    restored, progress = ckpts.restore(_abstract(self.state, self.mesh),
+                                       self.config)
+    _assert_trees_equal(restored, self.state)
+    self.assertEqual(progress, {"data": {"next_index": 5}})
+    # The resumed run saves step 10 again over what the kill left.
+    later = self.state.replace(step=self.state.step + 5)
+    ckpts.save(10, later, {"data": {"next_index": 10}}, self.config)
+    ckpts.wait()
+    self.assertEqual(sorted(os.listdir(root)), ["10"])
+    restored, _ = ckpts.restore(_abstract(self.state, self.mesh),
+                                self.config)
+    _assert_trees_equal(restored, later)
 
   def test_fingerprint_sees_one_changed_value(self):
     params = jax.tree.map(np.array, jax.device_get(self.state.params))
