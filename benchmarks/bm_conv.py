@@ -4,7 +4,7 @@
 
 Times one 32-channel conv on a 32^3 volume (UNet3D's first level) and its
 gradient wrt input and kernel, for the three ways jaxsc can compute it:
-Winograd F(4, 3) (what `layers.conv_same` picks there), Winograd F(2, 3)
+Winograd F(4, 3) (what `winograd.conv_same` picks there), Winograd F(2, 3)
 and XLA's own `lax.conv_general_dilated`. The ratios in one run are what
 justify `conv_same`'s choice on this machine.
 """
@@ -21,7 +21,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxsc.models import layers  # noqa: E402
+from jaxsc.models import winograd  # noqa: E402
 
 SIZE, CHANNELS = 32, 32
 
@@ -33,10 +33,10 @@ def _lax_conv(x, kernel):
 
 
 METHODS = {
-  "f4": layers._CONV_F4,
-  "f2": layers._CONV_F2,
+  "f4": winograd.CONV_F4,
+  "f2": winograd.CONV_F2,
   # The same forward, differentiated by autodiff instead of its own VJP.
-  "f4_autodiff": lambda x, k: layers._winograd_forward(x, k, layers._F4),
+  "f4_autodiff": lambda x, k: winograd.winograd_forward(x, k, winograd.F4),
   "lax": _lax_conv,
 }
 

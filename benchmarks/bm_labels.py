@@ -18,7 +18,6 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 import common  # noqa: E402
 
-from jaxsc import render  # noqa: E402
 from jaxsc.data import (  # noqa: E402
   dataset,
   generation,
@@ -26,6 +25,7 @@ from jaxsc.data import (  # noqa: E402
   uncertain,
   views,
 )
+from jaxsc.render import raycast  # noqa: E402
 from jaxsc.shapes import mugs  # noqa: E402
 from jaxsc.shapes.occupancy import OccupancyOracle  # noqa: E402
 
@@ -41,7 +41,7 @@ class _Object:
       shape.mesh, np.random.default_rng(0), config.queries)
     oracle = OccupancyOracle(shape.mesh)
     self.occupancy = oracle.contains(self.points)
-    self.renderer = render.Renderer(shape.mesh)
+    self.renderer = raycast.Renderer(shape.mesh)
     self.labeller = uncertain.RegionLabeller(
       shape, self.points, kinds == queries.QueryKind.UNIFORM, oracle,
       self.renderer, config.uncertain)

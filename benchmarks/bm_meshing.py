@@ -16,7 +16,8 @@ Model records, end to end for net-frame clouds of a procedural mug (as
 `jaxsc evaluate` and `Model.complete` after preprocessing run them): encode,
 the rule's reference statistic, both fields on the grid, marching cubes and
 the component filter, uncertain region included (`Model.region_grids`,
-`api.region_meshes`). `dense128_s` and `multires128_s` complete one shape;
+`completion.region_meshes`). `dense128_s` and `multires128_s` complete one
+shape;
 `complete_shapes_per_s_b{1,4,16}` are shapes per second through the batched
 path (multiresolution). The model is `--model`, else `$JAXSC_BENCH_MODEL`
 (a file, or "paper"), else the committed trinary model, else (or for
@@ -164,13 +165,14 @@ def bench_model(folder: str, path: str | None = None):
   paper's grid32 trinary architecture with random weights, the model
   PyTorch's figures are for.
   """
-  from jaxsc import api
+  from jaxsc import completion
+  from jaxsc.completion import model as model_lib
 
   path = path or os.environ.get(MODEL_ENV)
   if path and path != "paper":
-    return api.load_model(path), f"{path} ({MODEL_ENV} or --model)"
-  if path != "paper" and (api.ASSET_DIR / "trinary.npz").is_file():
-    return api.load_model("trinary"), "committed trinary"
+    return completion.load_model(path), f"{path} ({MODEL_ENV} or --model)"
+  if path != "paper" and (model_lib.ASSET_DIR / "trinary.npz").is_file():
+    return completion.load_model("trinary"), "committed trinary"
   import completion_helpers
 
   target = os.path.join(folder, "paper_trinary.npz")
@@ -178,7 +180,7 @@ def bench_model(folder: str, path: str | None = None):
                 grid_resolution=32, decoder="mugs")
   completion_helpers.write_random_model(target, config,
                                         metadata={"num_points": 3000})
-  return (api.load_model(target),
+  return (completion.load_model(target),
           "conv_onet_grid trinary, paper sizes, random weights")
 
 
@@ -190,7 +192,7 @@ def net_clouds(model, count: int):
   """
   import completion_helpers
 
-  from jaxsc.data import augment, pipeline
+  from jaxsc.data import augment
   from jaxsc.geometry import cameras, frames
   from jaxsc.types import PointCloud
 
@@ -201,7 +203,7 @@ def net_clouds(model, count: int):
     noisy = augment.augment(view.points_cam, view.normals_cam, rng)
     gravity = cameras.apply_transform(
       frames.camera_to_gravity_from_extrinsic(view.camera_to_world), noisy)
-    cloud, mask = pipeline.resample(gravity, model.num_points, rng)
+    cloud, mask = frames.resample(gravity, model.num_points, rng)
     center, scale = frames.net_normalisation(cloud, mask)
     points.append(frames.to_net(cloud, center, scale).astype(np.float32))
     masks.append(mask)
@@ -210,10 +212,10 @@ def net_clouds(model, count: int):
 
 def complete_shapes(model, cloud, settings) -> list:
   """Both meshes of every cloud of a batch, through the batched path."""
-  from jaxsc import api
+  from jaxsc import completion
 
   grids = model.region_grids(cloud, settings)
-  return [api.region_meshes(grids.occupied[i], grids.uncertain[i],
+  return [completion.region_meshes(grids.occupied[i], grids.uncertain[i],
                             grids.fields, settings, padding=model.padding)
           for i in range(cloud.points.shape[0])]
 

@@ -14,9 +14,9 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 import common  # noqa: E402
 
-from jaxsc import render  # noqa: E402
 from jaxsc.data import views  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
+from jaxsc.render import raycast  # noqa: E402
 from jaxsc.shapes import mugs  # noqa: E402
 
 _SEED = 2  # a round-handled mug of 10.5k triangles
@@ -33,9 +33,9 @@ def run() -> list[dict]:
   config = {"triangles": len(shape.mesh.faces), "distance_m": 0.6,
             "size_m": 0.1}
   build_s = common.time_first_call(
-    lambda: render.Renderer(shape.mesh).render(cameras.KINECT.scaled(0.05),
+    lambda: raycast.Renderer(shape.mesh).render(cameras.KINECT.scaled(0.05),
                                                world_to_camera, pose))
-  renderer = render.Renderer(shape.mesh)
+  renderer = raycast.Renderer(shape.mesh)
   records = [common.record("renderer_build_and_first_render_ms",
                            build_s * 1e3, "ms", True, config)]
   for name, intrinsics in [("render_view_ms", cameras.KINECT),

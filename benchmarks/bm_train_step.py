@@ -124,18 +124,18 @@ def run(sweep: bool = False) -> list[dict]:
 def conv_ab() -> list[dict]:
   """The grid32 b32 step with the Winograd convolutions' own backward pass
   and with autodiff of their forward, in one process."""
-  from jaxsc.models import layers
+  from jaxsc.models import winograd
 
-  own = (layers._CONV_F4, layers._CONV_F2)
+  own = (winograd.CONV_F4, winograd.CONV_F2)
   records = _time_case("train_step_grid32_b32_conv_vjp",
                        _paper_config("conv_onet_grid", 32), iters=2)
-  layers._CONV_F4 = lambda x, k: layers._winograd_forward(x, k, layers._F4)
-  layers._CONV_F2 = lambda x, k: layers._winograd_forward(x, k, layers._F2)
+  winograd.CONV_F4 = lambda x, k: winograd.winograd_forward(x, k, winograd.F4)
+  winograd.CONV_F2 = lambda x, k: winograd.winograd_forward(x, k, winograd.F2)
   try:
     records += _time_case("train_step_grid32_b32_conv_autodiff",
                           _paper_config("conv_onet_grid", 32), iters=2)
   finally:
-    layers._CONV_F4, layers._CONV_F2 = own
+    winograd.CONV_F4, winograd.CONV_F2 = own
   return records
 
 

@@ -14,9 +14,9 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 import common  # noqa: E402
 
-from jaxsc import render  # noqa: E402
 from jaxsc.data import augment, views  # noqa: E402
 from jaxsc.geometry import cameras, frames  # noqa: E402
+from jaxsc.render import raycast  # noqa: E402
 from jaxsc.shapes import mugs  # noqa: E402
 
 
@@ -30,7 +30,7 @@ def _net_view(shape, renderer, rng):
 
 def run() -> list[dict]:
   shape = mugs.make_mug(2)
-  renderer = render.Renderer(shape.mesh)
+  renderer = raycast.Renderer(shape.mesh)
   rng = np.random.default_rng(0)
   sizes = [len(_net_view(shape, renderer, rng)) for _ in range(20)]
   seconds, _ = common.time_call(lambda: _net_view(shape, renderer, rng),

@@ -10,8 +10,9 @@
 __version__ = "0.1.0"
 
 # Public name -> defining module, imported on first attribute access.
-_LAZY = {"load_model": "jaxsc.api", "Model": "jaxsc.api",
-         "CompletionResult": "jaxsc.result"}
+_LAZY = {"load_model": "jaxsc.completion.model",
+         "Model": "jaxsc.completion.model",
+         "CompletionResult": "jaxsc.completion.result"}
 __all__ = ["__version__", *_LAZY]
 
 

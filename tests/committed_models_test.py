@@ -12,8 +12,8 @@ import re
 
 import pytest
 
-from jaxsc import api
 from jaxsc.cli import demo
+from jaxsc.completion import model as model_lib
 
 _README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 _HEADER = re.compile(r"^model (\w+):(\w+), method (\w+), tau ([\d.]+), "
@@ -46,7 +46,7 @@ def _run_demo(tmp_path, name, method, capsys):
 
 def test_the_readme_quotes_every_committed_model():
   names = {m.group(1) for m, _ in _readme_blocks()}
-  committed = {p.stem for p in api.ASSET_DIR.glob("*.npz")}
+  committed = {p.stem for p in model_lib.ASSET_DIR.glob("*.npz")}
   assert committed and committed <= names
 
 

@@ -198,17 +198,17 @@ def split_views(split_flags: SplitFlags, log: Callable[[str], None]
                 ) -> tuple[str, int, int] | None:
   """`(protocol, views in the split, views to use)`, or None after logging
   why the dataset cannot serve them."""
-  from jaxsc import evaluation
   from jaxsc.data.dataset import Dataset, DatasetError
+  from jaxsc.evaluation import views
 
-  protocol = evaluation.protocol_name(split_flags.protocol.value)
+  protocol = views.protocol_name(split_flags.protocol.value)
   try:
     total = len(Dataset(split_flags.dataset.value).split(
       protocol, split_flags.split.value))
   except DatasetError as err:
     log(f"error: --dataset: {err}")
     return None
-  views = len(evaluation.select_views(total, split_flags.max_views.value))
+  views = len(views.select_views(total, split_flags.max_views.value))
   if not views:
     log(f"error: --dataset {split_flags.dataset.value}: the {protocol} "
         f"{split_flags.split.value} split holds no view")

@@ -27,6 +27,7 @@ import time
 from absl import app, flags
 
 from jaxsc.cli import command
+from jaxsc.completion import methods
 
 # This command's own flags (see `jaxsc.cli.command`).
 FLAGS = flags.FlagValues()
@@ -44,7 +45,7 @@ _MODEL = _define("string", "model", None,
 _METHOD = _define("enum", "method", None,
                   "uncertain-region method; default trinary (or the "
                   "--model's own)",
-                  enum_values=["trinary", "gradient", "dropout", "vae"])
+                  enum_values=list(methods.METHODS))
 _THRESHOLD = _define("float", "threshold", None,
                      "occupancy threshold tau; default: the model's tuned")
 _UNCERTAIN = _define("float", "uncertain_threshold", None,
@@ -140,7 +141,7 @@ def output_names(paths: list[pathlib.Path]) -> list[str]:
 
 def _cleanup(unit_scale: float):
   """The cleanup flags in metres (lengths are given in --units)."""
-  from jaxsc import preprocess
+  from jaxsc.completion import preprocess
 
   crop = split_values(_CROP.value)
   if crop is not None:
@@ -214,12 +215,12 @@ def _settings_kwargs(cleanup) -> dict:
 
 def _load_model(log):
   """The model, or None after printing why it cannot be loaded."""
-  from jaxsc import api, methods
+  from jaxsc import completion
   from jaxsc.io.errors import InputError
 
-  name = _MODEL.value or methods.DEFAULT_MODELS[_METHOD.value or "trinary"]
+  name = _MODEL.value or methods.get(_METHOD.value or methods.METHODS[0]).model
   try:
-    return api.load_model(name)
+    return completion.load_model(name)
   except InputError as err:
     log.error(str(err))
     return None

@@ -22,6 +22,7 @@ import numpy as np
 from absl import app, flags
 
 from jaxsc.cli import command
+from jaxsc.completion import methods
 
 # This command's own flags (see `jaxsc.cli.command`).
 FLAGS = flags.FlagValues()
@@ -31,7 +32,7 @@ _MODEL = flags.DEFINE_string(
   "model", None, "model name or .npz file; default: the method's committed "
   "model", flag_values=FLAGS)
 _METHOD = flags.DEFINE_enum(
-  "method", None, ["trinary", "gradient", "dropout", "vae"],
+  "method", None, list(methods.METHODS),
   "uncertain-region method; default trinary (or the --model's own)",
   flag_values=FLAGS)
 _RESOLUTION = flags.DEFINE_integer("resolution", 128, "grid voxels per axis",
@@ -103,8 +104,8 @@ def predicted_labels(result, net_points: np.ndarray) -> np.ndarray:
 
 def score(shape, view, result, labeller, gt_occupied) -> dict:
   """Occupied/uncertain IoU and Chamfer-L1 x100 of one completed view."""
-  from jaxsc import metrics
   from jaxsc.data import uncertain
+  from jaxsc.evaluation import metrics
   from jaxsc.geometry import cameras
   from jaxsc.meshing import marching
 
@@ -132,15 +133,15 @@ def main(argv: list[str]) -> int:
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}", exitcode=2)
   command.quiet_libraries()
-  from jaxsc import api, methods
+  from jaxsc import completion
   from jaxsc.data import uncertain
   from jaxsc.io.errors import InputError
   from jaxsc.shapes.occupancy import OccupancyOracle
 
   say = (lambda *a: None) if _QUIET.value else print
-  name = _MODEL.value or methods.DEFAULT_MODELS[_METHOD.value or "trinary"]
+  name = _MODEL.value or methods.get(_METHOD.value or methods.METHODS[0]).model
   try:
-    model = api.load_model(name)
+    model = completion.load_model(name)
     settings = dict(method=_METHOD.value, resolution=_RESOLUTION.value)
     model.settings(**settings)
   except InputError as err:

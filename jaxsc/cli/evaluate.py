@@ -31,6 +31,7 @@ import sys
 from absl import app, flags
 
 from jaxsc.cli import command
+from jaxsc.completion import methods
 
 # This command's own flags (see `jaxsc.cli.command`).
 FLAGS = flags.FlagValues()
@@ -45,7 +46,7 @@ _MODEL = _define("multi_string", "model", [],
 _METHOD = _define("multi_enum", "method", [],
                   "method of each --model, in order (once per model, or "
                   "never: each model's own)",
-                  enum_values=["trinary", "gradient", "dropout", "vae"])
+                  enum_values=list(methods.METHODS))
 _RESOLUTION = _define("integer", "resolution", 128,
                       "mesh grid voxels per axis")
 _MULTIRES = _define("bool", "multires", True,
@@ -66,13 +67,12 @@ PROGRAM = "jaxsc evaluate"
 def pairs(models: list[str], method_flags: list[str]
           ) -> list[tuple[str, str | None]]:
   """`(model, method or None)` per column from the repeated flags."""
-  from jaxsc import methods
 
   if not models and not method_flags:
     raise app.UsageError("give at least one --model (or --method, for its "
                          "committed model)", exitcode=2)
   if not models:
-    models = [methods.DEFAULT_MODELS[m] for m in method_flags]
+    models = [methods.get(m).model for m in method_flags]
   if method_flags and len(method_flags) != len(models):
     raise app.UsageError(f"give --method once per --model or never; got "
                          f"{len(models)} model(s) and {len(method_flags)} "
@@ -100,13 +100,13 @@ def _check_flags() -> None:
 
 def _load(pairs_, log):
   """`(model, settings)` per column, or None after printing why not."""
-  from jaxsc import api
+  from jaxsc import completion
   from jaxsc.io.errors import InputError
 
   out = []
   for name, method in pairs_:
     try:
-      model = api.load_model(name)
+      model = completion.load_model(name)
       settings = model.settings(
         method=method, threshold=_THRESHOLD.value,
         uncertain_threshold=_UNCERTAIN.value,
@@ -127,8 +127,9 @@ def evaluate(argv_rest: list[str]) -> int:
   _check_flags()
   from tqdm import tqdm
 
-  from jaxsc import atomic, evaluation, metrics
+  from jaxsc import atomic
   from jaxsc.data.dataset import DatasetError
+  from jaxsc.evaluation import report, views
 
   def log(text):
     print(text, file=sys.stderr)
@@ -140,18 +141,18 @@ def evaluate(argv_rest: list[str]) -> int:
   found = command.split_views(_DATA, log)
   if found is None:
     return 1
-  protocol, total, views = found
+  protocol, total, num_views = found
   names = column_names([s.method for _, s in loaded],
                        [m.name for m, _ in loaded])
   rows, means, columns = [], {}, {}
   for name, (model, settings) in zip(names, loaded, strict=True):
     if not _DATA.quiet.value:
       log(f"{name}: {model.id}, tau {settings.threshold:.3g}, tau_u "
-          f"{settings.uncertain_threshold:.3g}, {views} of {total} views")
-    with tqdm(total=views, unit="view", file=sys.stderr,
+          f"{settings.uncertain_threshold:.3g}, {num_views} of {total} views")
+    with tqdm(total=num_views, unit="view", file=sys.stderr,
               disable=_DATA.quiet.value) as bar:
       try:
-        column_rows = evaluation.evaluate_views(
+        column_rows = views.evaluate_views(
           model, _DATA.dataset.value, protocol=protocol,
           split=_DATA.split.value,
           method=settings.method, threshold=settings.threshold,
@@ -165,7 +166,7 @@ def evaluate(argv_rest: list[str]) -> int:
         log(f"error: --dataset: {err}")
         return 1
     rows += [{"column": name, **row} for row in column_rows]
-    means[name] = evaluation.mean_view_metrics(column_rows)
+    means[name] = views.mean_view_metrics(column_rows)
     columns[name] = {"model": model.id, "path": str(model.path),
                      "method": settings.method,
                      "threshold": settings.threshold,
@@ -173,7 +174,7 @@ def evaluate(argv_rest: list[str]) -> int:
                      "views": len(column_rows)}
   info = {"dataset": str(pathlib.Path(_DATA.dataset.value).resolve()),
           "protocol": protocol, "split": _DATA.split.value,
-          "views": f"{views} of {total}",
+          "views": f"{num_views} of {total}",
           "mesh grid": f"{_RESOLUTION.value}^3"
           + (" multiresolution" if _MULTIRES.value else " dense"),
           "chamfer": (f"{_CHAMFER_SAMPLES.value} samples per surface"
@@ -181,12 +182,12 @@ def evaluate(argv_rest: list[str]) -> int:
           "inputs": ("Algorithm 1 noise" if _DATA.augment.value else "clean")
           + f", seed {_DATA.seed.value}"}
   out = pathlib.Path(_DATA.output.value)
-  metrics.write_csv(out / "views.csv", rows)
-  atomic.write_text(out / "summary.md", evaluation.summary_markdown(
+  report.write_csv(out / "views.csv", rows)
+  atomic.write_text(out / "summary.md", report.summary_markdown(
     means, columns, info))
-  atomic.write_text(out / "summary.json", evaluation.summary_json(
+  atomic.write_text(out / "summary.json", report.summary_json(
     means, columns, info))
-  print(metrics.summary_table(means))
+  print(report.summary_table(means))
   if not _DATA.quiet.value:
     log(f"wrote {out}/views.csv, summary.md, summary.json")
   return 0

@@ -33,6 +33,7 @@ import sys
 from absl import app, flags
 
 from jaxsc.cli import command
+from jaxsc.completion import methods
 
 # This command's own flags (see `jaxsc.cli.command`).
 FLAGS = flags.FlagValues()
@@ -44,7 +45,7 @@ _DATA = command.define_split_flags(FLAGS, split="val",
 _MODEL = _define("string", "model", None,
                  "model .npz file (or a committed model name)")
 _METHOD = _define("enum", "method", None, "method; default the model's own",
-                  enum_values=["trinary", "gradient", "dropout", "vae"])
+                  enum_values=list(methods.METHODS))
 _MAX_QUERIES = _define("integer", "max_queries", 20_000,
                        "labelled query points per view (a random subset); "
                        "0 for all")
@@ -90,9 +91,10 @@ def _percent(value: float) -> str:
 
 def report(result) -> dict:
   """The best pair and its IoUs, per `gradient_of` variant too."""
-  from jaxsc import evaluation, sweeps
+  from jaxsc.evaluation import report as report_lib
+  from jaxsc.evaluation import sweeps
 
-  finite = evaluation.finite_or_none
+  finite = report_lib.finite_or_none
   tau, tau_u = result.best
   out = {"method": result.method, "views": result.num_views,
          "threshold": tau, "uncertain_threshold": finite(tau_u),
@@ -115,16 +117,16 @@ def sweep(argv_rest: list[str]) -> int:
   taus_u = parse_thresholds(_TAUS_U.value, "taus_u")
   from tqdm import tqdm
 
-  from jaxsc import api, atomic, sweeps
+  from jaxsc import atomic, completion
   from jaxsc.data.dataset import DatasetError
+  from jaxsc.evaluation import sweeps, thresholds
   from jaxsc.io.errors import InputError
-  from jaxsc.uncertainty import thresholds
 
   def log(text):
     print(text, file=sys.stderr)
 
   try:
-    model = api.load_model(_MODEL.value)
+    model = completion.load_model(_MODEL.value)
     method = model.settings(method=_METHOD.value).method
   except InputError as err:
     log(f"error: {err}")
@@ -133,7 +135,7 @@ def sweep(argv_rest: list[str]) -> int:
   if found is None:
     return 1
   protocol, total, views = found
-  passes = 2 if method == "gradient" else 1
+  passes = len(methods.get(method).variants)
   if not _DATA.quiet.value:
     log(f"sweeping {model.id} ({method}) on {views} of {total} "
         f"{protocol} {_DATA.split.value} views")

@@ -28,10 +28,10 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import tqdm
 
-from jaxsc import render
 from jaxsc.data import dataset as dataset_lib
 from jaxsc.data import objects, queries, shard, uncertain, views
 from jaxsc.data.dataset import DatasetConfig, DatasetError
+from jaxsc.render import raycast
 from jaxsc.shapes import meshes
 from jaxsc.shapes.occupancy import OccupancyOracle
 
@@ -68,7 +68,7 @@ def build_object(config: DatasetConfig, index: int,
   points, kinds = queries.sample_queries(
     shape.mesh, np.random.default_rng(query_seed), config.queries)
   oracle = OccupancyOracle(shape.mesh)
-  renderer = render.Renderer(shape.mesh)
+  renderer = raycast.Renderer(shape.mesh)
   labeller = uncertain.RegionLabeller(
     shape, points, kinds == queries.QueryKind.UNIFORM, oracle, renderer,
     config.uncertain)
@@ -90,7 +90,7 @@ def build_object(config: DatasetConfig, index: int,
 
 
 def random_view(config: DatasetConfig, shape, rng: np.random.Generator,
-                renderer: render.Renderer) -> views.View:
+                renderer: raycast.Renderer) -> views.View:
   """One view drawn from the config's mix of uniform and handle-hidden
   view distributions (`DatasetConfig.hidden_fraction`)."""
   hidden = rng.random() < config.hidden_fraction

@@ -128,31 +128,6 @@ class AugmentCloud(grain.transforms.RandomMap):
     return {**element, "cloud": cloud.astype(np.float32)}
 
 
-def resample(points: np.ndarray, num: int, rng: np.random.Generator
-             ) -> tuple[np.ndarray, np.ndarray]:
-  """Exactly `num` points: a random subset, or all plus masked padding.
-
-  Args:
-    points: `(k, 3)` points, k >= 1.
-    num: how many to return.
-    rng: random generator.
-
-  Returns:
-    points: `(num, 3)` float32; padded rows repeat real points (any value
-      would do, they are masked).
-    mask: `(num,)` bool, True for real points.
-  """
-  k = len(points)
-  if k == 0:
-    raise ValueError("resample: the cloud has no point")
-  if k >= num:
-    pick = rng.choice(k, size=num, replace=False)
-    return points[pick].astype(np.float32), np.ones(num, bool)
-  order = np.concatenate([rng.permutation(k), np.zeros(num - k, np.int64)])
-  mask = np.arange(num) < k
-  return points[order].astype(np.float32), mask
-
-
 class ResampleCloud(grain.transforms.RandomMap):
   """A fixed number of input points per cloud."""
 
@@ -160,7 +135,7 @@ class ResampleCloud(grain.transforms.RandomMap):
     self.num_points = num_points
 
   def random_map(self, element: dict, rng: np.random.Generator) -> dict:
-    cloud, mask = resample(element["cloud"], self.num_points, rng)
+    cloud, mask = frames.resample(element["cloud"], self.num_points, rng)
     return {**element, "cloud": cloud, "mask": mask}
 
 

@@ -15,9 +15,9 @@ import numpy as np
 import scipy.ndimage
 import scipy.spatial
 
-from jaxsc import render
 from jaxsc.data.orbit import cylindrical
 from jaxsc.geometry import cameras
+from jaxsc.render import raycast
 from jaxsc.shapes.shape import Shape
 
 
@@ -88,7 +88,7 @@ def _envelope_cylinder(shape: Shape, count: int = 48) -> np.ndarray:
                          base + ring + height.max() * direction])
 
 
-def render_poses(renderer: render.Renderer, shape: Shape, view,
+def render_poses(renderer: raycast.Renderer, shape: Shape, view,
                  intrinsics: cameras.Intrinsics,
                  angles: np.ndarray) -> np.ndarray:
   """Depth images of the object turned by each angle, from the view's

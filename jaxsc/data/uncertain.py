@@ -58,10 +58,10 @@ import dataclasses
 import numpy as np
 import scipy.ndimage
 
-from jaxsc import render
 from jaxsc.data import orbit as orbit_lib
 from jaxsc.data import poses
 from jaxsc.geometry import cameras
+from jaxsc.render import raycast
 from jaxsc.shapes.occupancy import OccupancyOracle
 from jaxsc.shapes.shape import Shape
 
@@ -182,7 +182,7 @@ def seen_free(points_cam: np.ndarray, depth: np.ndarray,
   return out
 
 
-def handle_visible(shape: Shape, view, handle_renderer: render.Renderer
+def handle_visible(shape: Shape, view, handle_renderer: raycast.Renderer
                    ) -> bool:
   """Whether any pixel of the view shows the shape's known handle.
 
@@ -224,16 +224,16 @@ class RegionLabeller:
   def __init__(self, shape: Shape, queries: np.ndarray,
                probe: np.ndarray | None = None,
                oracle: OccupancyOracle | None = None,
-               renderer: render.Renderer | None = None,
+               renderer: raycast.Renderer | None = None,
                config: UncertainConfig = UncertainConfig()):
     self.shape = shape
     self.queries = np.asarray(queries, np.float64)
     self.config = config
-    self.renderer = renderer or render.Renderer(shape.mesh)
+    self.renderer = renderer or raycast.Renderer(shape.mesh)
     self.orbit = orbit_lib.ObjectOrbit(shape, self.queries, config.angles,
                                        probe, oracle,
                                        config.envelope_margin)
-    self._handle_renderer = (render.Renderer(shape.handle_mesh)
+    self._handle_renderer = (raycast.Renderer(shape.handle_mesh)
                              if shape.handle_mesh is not None else None)
 
   def consistent_poses(self, view) -> np.ndarray:

@@ -21,8 +21,8 @@ import functools
 import numpy as np
 import trimesh
 
-from jaxsc import render
 from jaxsc.geometry import cameras, frames
+from jaxsc.render import raycast
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,12 +146,12 @@ def object_pose(mesh: trimesh.Trimesh, axis_point: np.ndarray, size: float,
 
 
 @functools.cache
-def _table_renderer() -> render.Renderer:
+def _table_renderer() -> raycast.Renderer:
   """A 20 m square at z = 0: larger than any view's footprint."""
   half = 10.0
   vertices = [[-half, -half, 0], [half, -half, 0], [half, half, 0],
               [-half, half, 0]]
-  return render.Renderer(trimesh.Trimesh(vertices=vertices,
+  return raycast.Renderer(trimesh.Trimesh(vertices=vertices,
                                          faces=[[0, 1, 2], [0, 2, 3]]))
 
 
@@ -167,7 +167,7 @@ def synthesize_view_at(shape, handle_azimuth: float, elevation: float,
                        yaw: float = 0.0, target_offset=(0.0, 0.0, 0.0),
                        intrinsics: cameras.Intrinsics = cameras.KINECT,
                        with_table: bool = False,
-                       renderer: render.Renderer | None = None) -> View:
+                       renderer: raycast.Renderer | None = None) -> View:
   """Renders one deterministic view of a shape standing on the table.
 
   Args:
@@ -193,7 +193,7 @@ def synthesize_view_at(shape, handle_azimuth: float, elevation: float,
     raise ValueError(f"synthesize_view_at: elevation must lie in (0, pi/2) "
                      f"radians, got {elevation}")
   if renderer is None:
-    renderer = render.Renderer(shape.mesh)
+    renderer = raycast.Renderer(shape.mesh)
   elif renderer.mesh is not shape.mesh:
     raise ValueError("synthesize_view_at: renderer was built for another "
                      "mesh than shape.mesh")
@@ -208,7 +208,7 @@ def synthesize_view_at(shape, handle_azimuth: float, elevation: float,
   image = renderer.render(intrinsics, world_to_camera, object_to_world)
   table = np.zeros(intrinsics.shape, bool)
   if with_table:
-    image, source = render.composite(
+    image, source = raycast.composite(
       [image, _table_renderer().render(intrinsics, world_to_camera)])
     table = source == 1
   points, pixels = cameras.backproject(image.depth, intrinsics)
@@ -231,7 +231,7 @@ def _uniform_ball(rng: np.random.Generator, radius: float) -> np.ndarray:
 
 def synthesize_view(shape, rng: np.random.Generator,
                     config: ViewConfig = ViewConfig(),
-                    renderer: render.Renderer | None = None) -> View:
+                    renderer: raycast.Renderer | None = None) -> View:
   """Renders one random robot view of a shape (Algorithm 1, lines 1-4).
 
   Args:

@@ -151,3 +151,32 @@ def from_net(points: np.ndarray, center: np.ndarray,
     `(..., 3)` gravity-aligned points.
   """
   return points * scale + center
+
+
+def resample(points: np.ndarray, num: int, rng: np.random.Generator
+             ) -> tuple[np.ndarray, np.ndarray]:
+  """Exactly `num` points: a random subset, or all plus masked padding.
+
+  The network's input size is fixed; training (`data.pipeline`) and
+  completion (`completion.prepare`) both resample with this, before
+  `net_normalisation` of the kept points.
+
+  Args:
+    points: `(k, 3)` points, k >= 1.
+    num: how many to return.
+    rng: random generator.
+
+  Returns:
+    points: `(num, 3)` float32; padded rows repeat real points (any value
+      would do, they are masked).
+    mask: `(num,)` bool, True for real points.
+  """
+  k = len(points)
+  if k == 0:
+    raise ValueError("resample: the cloud has no point")
+  if k >= num:
+    pick = rng.choice(k, size=num, replace=False)
+    return points[pick].astype(np.float32), np.ones(num, bool)
+  order = np.concatenate([rng.permutation(k), np.zeros(num - k, np.int64)])
+  mask = np.arange(num) < k
+  return points[order].astype(np.float32), mask

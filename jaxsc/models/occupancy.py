@@ -36,8 +36,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from jaxsc.types import FeatureField, Lattice, PointCloud
-
-_OF = ("logit", "prob")
+from jaxsc.uncertainty import measures, transforms
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,47 +66,6 @@ class OccupancyFunctions:
   sample: Callable[..., tuple[jax.Array, jax.Array]]
   num_classes: int
   padding: float
-
-
-def probabilities(logits: jax.Array, num_classes: int) -> jax.Array:
-  """Occupancy probabilities from logits.
-
-  Args:
-    logits: `(..., m)` binary or `(..., m, 3)` trinary logits.
-    num_classes: 1 or 3.
-
-  Returns:
-    `sigmoid(logits)` (binary) or the softmax over the last axis (trinary).
-  """
-  if num_classes == 1:
-    return jax.nn.sigmoid(logits)
-  return jax.nn.softmax(logits, axis=-1)
-
-
-def class_logit(logits: jax.Array, class_index: int) -> jax.Array:
-  """Binary logit of one class against the rest.
-
-  Args:
-    logits: `(..., k)` logits of k classes.
-    class_index: the class, in `[0, k)`.
-
-  Returns:
-    `(...)` `logits[..., c] - logsumexp(logits[..., others])`, whose sigmoid
-    is the softmax probability of class c.
-  """
-  k = logits.shape[-1]
-  if not 0 <= class_index < k:
-    raise ValueError(f"class_index must be in [0, {k}), got {class_index}")
-  others = [i for i in range(k) if i != class_index]
-  rest = jax.nn.logsumexp(logits[..., others], axis=-1)
-  return logits[..., class_index] - rest
-
-
-def _scalar_occupancy(logits: jax.Array, num_classes: int, of: str,
-                      class_index: int) -> jax.Array:
-  """Per-point scalar whose gradient is wanted: logit or probability."""
-  logit = logits if num_classes == 1 else class_logit(logits, class_index)
-  return logit if of == "logit" else jax.nn.sigmoid(logit)
 
 
 def map_chunks(fn: Callable[[jax.Array], Any], points: jax.Array,
@@ -232,36 +190,24 @@ def occupancy_functions(
                       points.points(xnp=jnp, batch=batch), per_shape(batch))
 
   def logits_and_grad(params, field, points, of="logit", class_index=1):
-    if of not in _OF:
-      raise ValueError(f"of must be one of {_OF}, got {of!r}")
     decode = nnx.merge(graphdef, params).decode
-
-    def total(points):
-      # Query points are independent, so the gradient of the sum is every
-      # point's own gradient: one backward pass for the whole set.
-      out = decode(field, points)
-      scalar = _scalar_occupancy(out, num_classes, of, class_index)
-      return jnp.sum(scalar), out
-
-    def chunk(points):
-      grad, out = jax.grad(total, has_aux=True)(points)
-      return out, grad
-
+    chunk = transforms.value_and_grad(
+      lambda p: decode(field, p), of=of,
+      class_index=None if num_classes == 1 else class_index)
     return map_chunks(chunk, points, per_shape(points.shape[0]))
 
   def sample(params, cloud: PointCloud, points, keys):
     model = nnx.merge(graphdef, params)
+    if keys.shape[0] < 2:
+      raise ValueError(f"keys must hold at least 2 keys, got {keys.shape[0]}")
 
     def one(key):
       field = model.encode(cloud, key=key)
-      return map_chunks(
-        lambda p: probabilities(model.decode(field, p), num_classes),
-        points, per_shape(keys.shape[0] * points.shape[0]))
+      return map_chunks(lambda p: model.decode(field, p), points,
+                        per_shape(keys.shape[0] * points.shape[0]))
 
-    probs = jax.vmap(one)(keys)
-    if probs.shape[0] < 2:
-      raise ValueError(f"keys must hold at least 2 keys, got {probs.shape[0]}")
-    return jnp.mean(probs, axis=0), jnp.var(probs, axis=0, ddof=1)
+    return measures.probability_moments(jax.vmap(one)(keys), num_classes,
+                                        xnp=jnp)
 
   functions = OccupancyFunctions(
     encode=jax.jit(encode),

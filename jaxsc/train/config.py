@@ -1,25 +1,25 @@
 """Reading and checking training configs (with `cli/`, the only reader).
 
-A config is an `ml_collections.ConfigDict` from a file of
-`experiments/configs/` whose `get_config(arg=None)` builds it on
-`default.py`. `validate` checks it against that default's keys and types
-and against the values a run can take, so a bad config fails before any
-model is built, with the key named.
+A config is an `ml_collections.ConfigDict` built by `get_config(arg=None)`
+of a module of `jaxsc.configs` (named: `tiny`, `cpu_fast`, ...) or of a
+config file anywhere (`path/to/file.py`), on top of `jaxsc.configs.default`.
+`validate` checks it against that default's keys and types and against the
+values a run can take, so a bad config fails before any model is built,
+with the key named.
 """
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import os
-import sys
 from collections.abc import Mapping
 from typing import Any
 
 import ml_collections
 
 CONFIG_DIR = os.path.normpath(
-  os.path.join(os.path.dirname(__file__), "..", "..", "experiments",
-               "configs"))
+  os.path.join(os.path.dirname(__file__), "..", "configs"))
 DATA_SOURCES = ("views", "synthetic")
 PROTOCOLS = ("novel_view", "novel_instance")
 # Sections whose keys the model factory checks itself.
@@ -30,14 +30,25 @@ class ConfigError(ValueError):
   """A config that no run can use."""
 
 
+def config_names() -> tuple[str, ...]:
+  """The configs packaged in `jaxsc.configs`, by name."""
+  return tuple(sorted(
+    name[:-3] for name in os.listdir(CONFIG_DIR)
+    if name.endswith(".py") and not name.startswith("_")))
+
+
 def _load_module(path: str):
-  """Imports a config file by path; its folder goes on sys.path first so
-  that it can `import default`."""
+  """A config module: a name of `jaxsc.configs` or a file's path.
+
+  Packaged configs import each other as `jaxsc.configs.<name>`, so they
+  load the same from a source tree and from an installed wheel.
+  """
+  if path in config_names():
+    return importlib.import_module(f"jaxsc.configs.{path}")
   if not os.path.isfile(path):
-    raise ConfigError(f"config file {path!r} does not exist")
-  folder = os.path.dirname(os.path.abspath(path))
-  if folder not in sys.path:
-    sys.path.insert(0, folder)
+    raise ConfigError(f"config {path!r} does not exist (no such file and no "
+                      f"packaged config of that name; known: "
+                      f"{', '.join(config_names())})")
   name = "jaxsc_config_" + os.path.splitext(os.path.basename(path))[0]
   spec = importlib.util.spec_from_file_location(name, path)
   module = importlib.util.module_from_spec(spec)
@@ -50,7 +61,8 @@ def load_config(path: str, overrides: Mapping[str, Any] | None = None
   """Builds, locks, overrides and validates a config.
 
   Args:
-    path: `file.py` or `file.py:arg` (the arg goes to `get_config`).
+    path: a packaged config's name or a `file.py`, optionally followed by
+      `:arg` (the arg goes to `get_config`), e.g. `tiny:trinary=true`.
     overrides: `{"train.batch_size": 8, ...}`; an unknown key or a value of
       the wrong type raises.
 
@@ -71,9 +83,9 @@ def load_config(path: str, overrides: Mapping[str, Any] | None = None
   return config
 
 
-def default_config(folder: str = CONFIG_DIR) -> ml_collections.ConfigDict:
-  """The shared defaults: `get_config()` of `folder/default.py`."""
-  return _load_module(os.path.join(folder, "default.py")).get_config()
+def default_config() -> ml_collections.ConfigDict:
+  """The shared defaults: `jaxsc.configs.default.get_config()`."""
+  return _load_module("default").get_config()
 
 
 def _leaves(config, prefix: str = "") -> dict[str, Any]:
@@ -111,11 +123,11 @@ def check_keys(config: ml_collections.ConfigDict,
   unknown = sorted(set(given) - set(known))
   if unknown:
     raise ConfigError(f"unknown config keys {unknown} (misspelt? the keys "
-                      f"are those of experiments/configs/default.py)")
+                      f"are those of jaxsc/configs/default.py)")
   missing = sorted(set(known) - set(given))
   if missing:
     raise ConfigError(f"config lacks keys {missing}; build it on "
-                      "experiments/configs/default.py")
+                      "jaxsc/configs/default.py")
   for name, value in given.items():
     if not _type_ok(value, known[name]):
       raise ConfigError(f"config.{name} = {value!r} should be a "
@@ -165,7 +177,7 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
   _require(t.box_jitter >= 0, "config.train.box_jitter must be >= 0")
   if config.model.arch == "vae":
     _require(bool(t.flow_params), "config.train.flow_params is empty; the "
-             "VAE needs its box flow: train experiments/configs/realnvp.py "
+             "VAE needs its box flow: train the realnvp config "
              "and pass --config.train.flow_params=<its workdir>/"
              "model_best.npz")
     _require(os.path.isfile(t.flow_params), f"config.train.flow_params "
@@ -208,7 +220,7 @@ def validate(config: ml_collections.ConfigDict,
 
   Args:
     config: the config of a run.
-    defaults: the schema; `experiments/configs/default.py` if None.
+    defaults: the schema; `jaxsc.configs.default` if None.
   """
   check_keys(config, default_config() if defaults is None else defaults)
   _check_values(config)

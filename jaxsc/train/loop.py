@@ -29,7 +29,7 @@ from absl import logging
 from flax import nnx
 from jax.experimental import multihost_utils
 
-from jaxsc import metrics
+from jaxsc.evaluation import metrics
 from jaxsc.models import factory, params_io
 from jaxsc.train import checkpoint, inputs, parallel, state, step
 from jaxsc.train import config as config_lib
@@ -251,7 +251,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   """Trains the model `config` describes, resuming from `workdir`.
 
   Args:
-    config: a config of `experiments/configs/` (validated here).
+    config: a config of `jaxsc.configs` (validated here).
     workdir: the run's directory; created if absent.
 
   Returns:

@@ -30,6 +30,72 @@ def logit(probs, eps: float = _EPS, xnp=np):
   return xnp.log(p) - xnp.log1p(-p)
 
 
+def sigmoid(logits, xnp=np):
+  """`1 / (1 + exp(-l))` without overflow at large `|l|`.
+
+  Args:
+    logits: any-shape logits.
+    xnp: `numpy` or `jax.numpy`.
+
+  Returns:
+    Probabilities, same shape.
+  """
+  return xnp.exp(-xnp.logaddexp(0.0, -logits))
+
+
+def softmax(logits, axis: int = -1, xnp=np):
+  """Class probabilities of `(..., k)` logits (max-shifted).
+
+  Args:
+    logits: class logits, classes along `axis`.
+    axis: the class axis.
+    xnp: `numpy` or `jax.numpy`.
+
+  Returns:
+    Probabilities, same shape, summing to 1 along `axis`.
+  """
+  shifted = xnp.exp(logits - xnp.max(logits, axis=axis, keepdims=True))
+  return shifted / xnp.sum(shifted, axis=axis, keepdims=True)
+
+
+def occupancy_probabilities(logits, num_classes: int, xnp=np):
+  """Probabilities of a binary `(...)` or trinary `(..., 3)` head.
+
+  Args:
+    logits: binary logits `(...)` or trinary `(..., 3)`.
+    num_classes: 1 or 3.
+    xnp: `numpy` or `jax.numpy`.
+
+  Returns:
+    `sigmoid(logits)` (binary) or the softmax over the last axis.
+  """
+  if num_classes == 1:
+    return sigmoid(logits, xnp=xnp)
+  return softmax(logits, axis=-1, xnp=xnp)
+
+
+def class_vs_rest_logit(logits, cls: int, xnp=np):
+  """Binary logit of one class against all others.
+
+  Args:
+    logits: `(..., k)` class logits.
+    cls: the class index in `[0, k)`.
+    xnp: `numpy` or `jax.numpy`.
+
+  Returns:
+    `(...)` `l_c - logsumexp(l_others)`; its sigmoid is the softmax
+    probability of class `cls`, so marching cubes at `logit(t)` meshes
+    `{p_c >= t}`.
+  """
+  k = logits.shape[-1]
+  if not 0 <= cls < k:
+    raise ValueError(f"cls must be in [0, {k}), got {cls}")
+  others = xnp.stack([logits[..., i] for i in range(k) if i != cls], -1)
+  peak = xnp.max(others, axis=-1, keepdims=True)
+  rest = xnp.log(xnp.sum(xnp.exp(others - peak), axis=-1)) + peak[..., 0]
+  return logits[..., cls] - rest
+
+
 def sample_mean(samples, axis: int = 0, xnp=np):
   """Mean over the sample axis.
 
@@ -66,6 +132,28 @@ def sample_variance(samples, axis: int = 0, ddof: int = 1, xnp=np):
     raise ValueError(f"samples: need more than ddof={ddof} samples along "
                      f"axis {axis}, got {count}")
   return xnp.var(samples, axis=axis, ddof=ddof)
+
+
+def probability_moments(logits, num_classes: int = 1, axis: int = 0,
+                        xnp=np):
+  """Mean and unbiased variance of the probabilities of stochastic passes.
+
+  The MC-dropout and VAE methods' statistics (`torch.var` in the official
+  code is unbiased).
+
+  Args:
+    logits: `(s, ...)` logits of `s >= 2` passes along `axis` (trinary:
+      classes on the last axis).
+    num_classes: 1 or 3.
+    axis: the pass axis.
+    xnp: `numpy` or `jax.numpy`.
+
+  Returns:
+    `(mean, variance)`, each `logits`' shape without `axis`.
+  """
+  probs = occupancy_probabilities(logits, num_classes, xnp=xnp)
+  return (sample_mean(probs, axis=axis, xnp=xnp),
+          sample_variance(probs, axis=axis, xnp=xnp))
 
 
 def binary_entropy(probs, eps: float = _EPS, xnp=np):

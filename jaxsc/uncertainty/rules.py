@@ -32,17 +32,35 @@ class Regions(NamedTuple):
   uncertain: object
 
 
-def _check_probability(value: float, name: str) -> None:
+def check_probability(value: float, name: str) -> None:
+  """Raises ValueError naming `name` unless `0 < value < 1`."""
   if not 0.0 < float(value) < 1.0:
     raise ValueError(f"{name} must be a probability in (0, 1), got {value}")
 
 
-def _check_ordered(tau: float, tau_u: float) -> None:
-  _check_probability(tau, "tau")
-  _check_probability(tau_u, "tau_u")
-  if not tau_u < tau:
-    raise ValueError(f"tau_u must be below tau, got tau_u={tau_u}, "
-                     f"tau={tau}")
+def check_thresholds(tau: float, tau_u: float, *, ordered: bool,
+                     max_tau_u: float | None = None,
+                     names: tuple[str, str] = ("tau", "tau_u")) -> None:
+  """The one check of a pair of thresholds, for every rule and caller.
+
+  Args:
+    tau: occupancy threshold.
+    tau_u: uncertainty threshold.
+    ordered: the rule needs `tau_u < tau` (gradient, variance).
+    max_tau_u: `tau_u` must lie below it (variance rule: 0.5).
+    names: how the caller calls the two (e.g. the CLI's flag names).
+
+  Raises:
+    ValueError: naming the threshold and the problem.
+  """
+  check_probability(tau, names[0])
+  check_probability(tau_u, names[1])
+  if ordered and not tau_u < tau:
+    raise ValueError(f"{names[1]} ({tau_u}) must be below {names[0]} "
+                     f"({tau})")
+  if max_tau_u is not None and not tau_u < max_tau_u:
+    raise ValueError(f"{names[1]} must be below {max_tau_u} for this rule, "
+                     f"got {tau_u}")
 
 
 def _mean(values, axis, reference, xnp):
@@ -82,7 +100,7 @@ def gradient_rule(logits, grad_norm, *, tau: float, tau_u: float,
     Humt et al., "Shape Completion with Prediction of Uncertain Regions",
     IROS 2023, Sec. "Uncertain Shape Completion" (gradient criterion).
   """
-  _check_ordered(tau, tau_u)
+  check_thresholds(tau, tau_u, ordered=True)
   occupied = logits >= float(measures.logit(tau))
   low = logits >= float(measures.logit(tau_u))
   flat = grad_norm <= _mean(grad_norm, axis, reference, xnp)
@@ -109,14 +127,11 @@ def trinary_rule(logits, *, tau: float, tau_u: float, xnp=np) -> Regions:
     Humt et al., IROS 2023, Sec. "Network, Training & Hyperparameters"
     (thresholds instead of argmax).
   """
-  _check_probability(tau, "tau")
-  _check_probability(tau_u, "tau_u")
+  check_thresholds(tau, tau_u, ordered=False)
   if logits.shape[-1:] != (3,):
     raise ValueError(f"logits: expected (..., 3) trinary logits, got shape "
                      f"{logits.shape}")
-  shifted = logits - xnp.max(logits, axis=-1, keepdims=True)
-  probs = xnp.exp(shifted)
-  probs = probs / xnp.sum(probs, axis=-1, keepdims=True)
+  probs = measures.softmax(logits, xnp=xnp)
   occupied = probs[..., 1] >= tau
   return Regions(occupied, (probs[..., 2] >= tau_u) & ~occupied)
 
@@ -149,10 +164,7 @@ def variance_rule(mean_probs, variance, *, tau: float, tau_u: float,
     Humt et al., IROS 2023, Sec. "Network, Training & Hyperparameters"
     (variance above average).
   """
-  _check_ordered(tau, tau_u)
-  if not tau_u < 0.5:
-    raise ValueError(f"tau_u must be below 0.5 for the variance rule, got "
-                     f"{tau_u}")
+  check_thresholds(tau, tau_u, ordered=True, max_tau_u=0.5)
   # logit is monotonic, so the logit bounds are compared as probabilities,
   # which needs no clipping of p at 0 or 1.
   upper = 1.0 / (1.0 + np.exp(-0.5 * float(measures.logit(tau_u))))

@@ -8,8 +8,13 @@ transforms do not) and for `meshing.query_in_chunks`:
     the gradient criterion of the binary method;
   * `mean_and_variance`: `(params, cloud, points, key) -> (mean, variance)`
     of the probabilities over `s` stochastic passes (MC dropout, VAE);
+  * `value_and_grad`: the exact gradient of the occupancy (logit or
+    probability, binary or one trinary class) wrt each point;
   * `class_vs_rest`: a trinary model's class as a binary logit, so the
     occupied or the uncertain class meshes like a binary model.
+
+The math they apply (sigmoid, softmax, class-vs-rest logits, moments of
+sampled probabilities) is `measures`'; models and methods use the same.
 
 Points are `(b, m, 3)` and logits `(b, m)` (binary) or `(b, m, k)`.
 """
@@ -28,18 +33,50 @@ from jaxsc.uncertainty import measures
 _OF = ("logit", "prob")
 
 
-def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
-                        ) -> Callable:
-  """Adds the norm of the occupancy gradient wrt each query point.
+def value_and_grad(logits_fn: Callable, *, of: str = "logit",
+                   class_index: int | None = None) -> Callable:
+  """The exact gradient of the occupancy wrt each query point.
 
   One backward pass serves all points: a decoder that treats query points
   independently has `d(sum_j l_j) / dp_i = dl_i / dp_i`. The probability's
   gradient follows from the logit's by the chain rule,
   `grad sigmoid(l) = sigmoid(l) (1 - sigmoid(l)) grad l`, so `of` costs
-  nothing.
+  nothing. For trinary logits the scalar is class `class_index` against
+  the rest (`measures.class_vs_rest_logit`).
 
-  `of="logit"` (default) is the official code's choice, `of="prob"` the
-  paper's; which separates the uncertain region better is for trained
+  Args:
+    logits_fn: `(*args, points) -> logits`, points `(b, m, 3)` last,
+      logits `(b, m)` or `(b, m, k)`; each logit may depend on its own point
+      only.
+    of: `"logit"` or `"prob"`: the quantity whose gradient is measured.
+    class_index: None for binary logits `(b, m)`; else the class of
+      `(b, m, k)` logits whose class-vs-rest logit is differentiated.
+
+  Returns:
+    `(*args, points) -> (logits, grad (b, m, 3))`.
+  """
+  _check_of(of)
+
+  def wrapped(*args):
+    *rest, points = args
+
+    def total(points):
+      logits = logits_fn(*rest, points)
+      return jnp.sum(_scalar(logits, class_index)), logits
+
+    grad, logits = jax.grad(total, has_aux=True)(points)
+    return logits, _chain(_scalar(logits, class_index), grad, of)
+
+  return wrapped
+
+
+def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
+                        ) -> Callable:
+  """Adds the norm of the occupancy gradient wrt each query point.
+
+  The gradient criterion of the binary method: `value_and_grad` on
+  points. `of="logit"` (default) is the official code's choice, `of="prob"`
+  the paper's; which separates the uncertain region better is for trained
   models to decide.
 
   On a `Lattice` the gradient is forward-mode instead: moving every x
@@ -56,31 +93,44 @@ def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
   Returns:
     `(params, field, points) -> (logits (b, m), grad_norm (b, m))`.
   """
-  if of not in _OF:
-    raise ValueError(f"of must be one of {_OF}, got {of!r}")
+  _check_of(of)
+  points_grad = value_and_grad(logits_fn, of=of)
 
   def wrapped(params, field, points):
     if isinstance(points, Lattice):
       logits, grad = _lattice_grad(
         lambda lat: logits_fn(params, field, lat), points)
+      grad = _chain(logits, grad, of)
       shape = (*logits.shape[:-1], points.num_points)
     else:
-      def total(points):
-        logits = logits_fn(params, field, points)
-        return jnp.sum(logits), logits
-
-      grad, logits = jax.grad(total, has_aux=True)(points)
+      logits, grad = points_grad(params, field, points)
       shape = points.shape[:-1]
     if logits.shape != shape:
       raise ValueError(f"logits_fn must return one logit per point, got "
                        f"logits {logits.shape} for {shape[-1]} points")
-    norm = jnp.linalg.norm(grad, axis=-1)
-    if of == "prob":
-      probs = jax.nn.sigmoid(logits)
-      norm = probs * (1.0 - probs) * norm
-    return logits, norm
+    return logits, jnp.linalg.norm(grad, axis=-1)
 
   return wrapped
+
+
+def _check_of(of: str) -> None:
+  if of not in _OF:
+    raise ValueError(f"of must be one of {_OF}, got {of!r}")
+
+
+def _scalar(logits, class_index: int | None):
+  """The per-point occupancy logit: binary as is, trinary class-vs-rest."""
+  if class_index is None:
+    return logits
+  return measures.class_vs_rest_logit(logits, class_index, xnp=jnp)
+
+
+def _chain(logits, grad, of: str):
+  """`grad` `(..., m, 3)` of the logit as that of `of` (chain rule)."""
+  if of == "logit":
+    return grad
+  probs = jax.nn.sigmoid(logits)
+  return (probs * (1.0 - probs))[..., None] * grad
 
 
 def _lattice_grad(fn: Callable, lattice: Lattice):
@@ -116,33 +166,9 @@ def mean_and_variance(sample_fn: Callable, num_samples: int = 20
   def wrapped(params, cloud, points, key):
     keys = jax.random.split(key, num_samples)
     logits = jax.vmap(lambda k: sample_fn(params, cloud, points, k))(keys)
-    probs = jax.nn.sigmoid(logits)
-    return (measures.sample_mean(probs, xnp=jnp),
-            measures.sample_variance(probs, xnp=jnp))
+    return measures.probability_moments(logits, xnp=jnp)
 
   return wrapped
-
-
-def class_vs_rest_logit(logits, cls: int, xnp=np):
-  """Binary logit of one class against all others.
-
-  Args:
-    logits: `(..., k)` class logits.
-    cls: the class index in `[0, k)`.
-    xnp: `numpy` or `jax.numpy`.
-
-  Returns:
-    `(...)` `l_c - logsumexp(l_others)`; its sigmoid is the softmax
-    probability of class `cls`, so marching cubes at `logit(t)` meshes
-    `{p_c >= t}`.
-  """
-  k = logits.shape[-1]
-  if not 0 <= cls < k:
-    raise ValueError(f"cls must be in [0, {k}), got {cls}")
-  others = xnp.stack([logits[..., i] for i in range(k) if i != cls], -1)
-  peak = xnp.max(others, axis=-1, keepdims=True)
-  rest = xnp.log(xnp.sum(xnp.exp(others - peak), axis=-1)) + peak[..., 0]
-  return logits[..., cls] - rest
 
 
 def class_vs_rest(logits_fn: Callable, cls: int) -> Callable:
@@ -156,7 +182,7 @@ def class_vs_rest(logits_fn: Callable, cls: int) -> Callable:
     `(params, field, points) -> (b, m)` logits of `cls` against the rest.
   """
   def wrapped(params, field, points):
-    return class_vs_rest_logit(logits_fn(params, field, points), cls,
-                               xnp=jnp)
+    return measures.class_vs_rest_logit(logits_fn(params, field, points),
+                                        cls, xnp=jnp)
 
   return wrapped

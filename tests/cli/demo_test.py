@@ -12,8 +12,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
 
 import completion_helpers  # noqa: E402
 
-from jaxsc import api  # noqa: E402
 from jaxsc.cli import demo  # noqa: E402
+from jaxsc.completion import model as model_lib  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
 
 
@@ -50,7 +50,7 @@ def test_demo_writes_both_views_and_prints_metrics(tmp_path, model_path,
 
 
 def test_demo_needs_the_default_model(tmp_path, monkeypatch, capsys):
-  monkeypatch.setattr(api, "ASSET_DIR", tmp_path)
+  monkeypatch.setattr(model_lib, "ASSET_DIR", tmp_path)
   assert _run("-o", tmp_path / "out") == 1
   assert "default model is not installed" in capsys.readouterr().err
 
@@ -59,7 +59,7 @@ def test_ground_truth_and_prediction_share_the_net_frame(model_path):
   shape = demo.mug_with_handle(1)
   name, view, points = demo.synthesize(shape, 1)[0]
   assert name == "handle_hidden"
-  result = api.load_model(model_path).complete(
+  result = model_lib.load_model(model_path).complete(
     points=points, camera_to_world=view.camera_to_world, resolution=32)
   to_net = demo.canonical_to_net(view, result)
   surface = cameras.apply_transform(to_net, shape.mesh.sample(20000))

@@ -112,19 +112,6 @@ def test_binary_labels_are_the_true_occupancy(root):
                                 trinary["labels"][certain])
 
 
-def test_resample_subsets_or_pads_with_a_mask():
-  rng = np.random.default_rng(0)
-  points = rng.normal(size=(10, 3))
-  fewer, mask = pipeline.resample(points, 4, rng)
-  assert mask.all() and len(np.unique(fewer, axis=0)) == 4
-  more, mask = pipeline.resample(points, 16, rng)
-  assert mask.sum() == 10
-  assert sorted(map(tuple, more[mask].astype(np.float64))) == sorted(
-    map(tuple, points.astype(np.float32).astype(np.float64)))
-  with pytest.raises(ValueError, match="no point"):
-    pipeline.resample(np.zeros((0, 3)), 4, rng)
-
-
 def test_evaluation_gives_every_query_in_the_cube(root):
   config = dataclasses.replace(_CONFIG, augment=None)
   evaluation = pipeline.evaluation_dataset(root, split="test",

@@ -5,9 +5,9 @@ import pytest
 import scipy.spatial
 import trimesh
 
-from jaxsc import render
 from jaxsc.data import dataset, queries, views
 from jaxsc.geometry import cameras, frames
+from jaxsc.render import raycast
 from jaxsc.shapes import mugs
 
 _CONFIG = queries.QueryConfig(num_uniform=20_000, num_surface=8_000)
@@ -70,7 +70,7 @@ def test_net_cubes_of_random_views_are_covered_densely(mug):
   points, kinds = queries.sample_queries(
     mug.mesh, np.random.default_rng(1),
     queries.QueryConfig(num_uniform=20_000, num_surface=0))
-  renderer = render.Renderer(mug.mesh)
+  renderer = raycast.Renderer(mug.mesh)
   rng = np.random.default_rng(2)
   grid = np.stack(np.meshgrid(*[np.linspace(-1.25, 1.25, 9)] * 3),
                   -1).reshape(-1, 3)

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from jaxsc import render
 from jaxsc.data import poses, queries, uncertain, views
 from jaxsc.geometry import cameras
+from jaxsc.render import raycast
 from jaxsc.shapes import meshes, mugs
 from jaxsc.shapes.occupancy import OccupancyOracle
 
@@ -27,7 +27,7 @@ class _Labelled:
       shape.mesh, np.random.default_rng(0), config)
     oracle = OccupancyOracle(shape.mesh)
     self.occupancy = oracle.contains(self.points)
-    self.renderer = render.Renderer(shape.mesh)
+    self.renderer = raycast.Renderer(shape.mesh)
     self.labeller = uncertain.RegionLabeller(
       shape, self.points, self.kinds == queries.QueryKind.UNIFORM, oracle,
       self.renderer)
@@ -146,7 +146,7 @@ def _shows_handle(mug, view, angle, handle_renderer):
 
 def test_depth_test_is_more_discriminating_than_chamfer(mug):
   config = uncertain.UncertainConfig()
-  handle_renderer = render.Renderer(mug.shape.handle_mesh)
+  handle_renderer = raycast.Renderer(mug.shape.handle_mesh)
   accepted = {"depth": [], "chamfer": []}
   truth = []
   for azimuth, elevation in ((180.0, 20.0), (160.0, 35.0)):

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from jaxsc import render
 from jaxsc.data import views
 from jaxsc.geometry import cameras
+from jaxsc.render import raycast
 from jaxsc.shapes import mugs
 
 _INTR = cameras.KINECT.scaled(0.5)
@@ -15,7 +15,7 @@ _HANDLED_SEEDS = (1, 2, 4, 5, 9)  # round, round, d, d, square handles
 @pytest.fixture(scope="module")
 def mug():
   shape = mugs.make_mug(2)
-  return shape, render.Renderer(shape.mesh)
+  return shape, raycast.Renderer(shape.mesh)
 
 
 def _canonical(view, points_cam):
@@ -79,7 +79,7 @@ def test_view_at_places_the_camera_as_asked(mug):
 @pytest.mark.parametrize("seed", _HANDLED_SEEDS)
 def test_view_opposite_the_handle_hides_it(seed):
   shape = mugs.make_mug(seed)
-  renderer = render.Renderer(shape.mesh)
+  renderer = raycast.Renderer(shape.mesh)
 
   def handle_points(handle_azimuth):
     view = views.synthesize_view_at(shape, handle_azimuth, np.deg2rad(10.0),
@@ -165,5 +165,5 @@ def test_mug_without_handle_and_bad_config():
   with pytest.raises(ValueError, match="elevation"):
     views.synthesize_view_at(shape, 0.0, 1.6, 0.5)
   with pytest.raises(ValueError, match="another mesh"):
-    views.synthesize_view_at(shape, 0.0, 0.5, 0.5, renderer=render.Renderer(
+    views.synthesize_view_at(shape, 0.0, 0.5, 0.5, renderer=raycast.Renderer(
       mugs.make_mug(1).mesh))

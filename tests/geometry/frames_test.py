@@ -140,3 +140,16 @@ def test_net_normalisation_errors():
     frames.net_normalisation(np.zeros((3, 3)), np.zeros(3, bool))
   with pytest.raises(ValueError, match="zero extent"):
     frames.net_normalisation(np.ones((3, 3)))
+
+
+def test_resample_subsets_or_pads_with_a_mask():
+  rng = np.random.default_rng(0)
+  points = rng.normal(size=(10, 3))
+  fewer, mask = frames.resample(points, 4, rng)
+  assert mask.all() and len(np.unique(fewer, axis=0)) == 4
+  more, mask = frames.resample(points, 16, rng)
+  assert mask.sum() == 10
+  assert sorted(map(tuple, more[mask].astype(np.float64))) == sorted(
+    map(tuple, points.astype(np.float32).astype(np.float64)))
+  with pytest.raises(ValueError, match="no point"):
+    frames.resample(np.zeros((0, 3)), 4, rng)

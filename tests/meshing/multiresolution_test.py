@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from absl.testing import absltest
 
-from jaxsc import metrics
+from jaxsc.evaluation import metrics
 from jaxsc.meshing import grid, marching, multiresolution
 from jaxsc.uncertainty import measures, rules, transforms
 
@@ -104,7 +104,7 @@ class MultiresTest(absltest.TestCase):
       multiresolution.evaluate_multires(fn, 0.0, margin=-1.0)
 
   def test_uncertain_class_of_a_trinary_field(self):
-    fn = jax.jit(lambda p: transforms.class_vs_rest_logit(_trinary(p), 2,
+    fn = jax.jit(lambda p: measures.class_vs_rest_logit(_trinary(p), 2,
                                                           xnp=jnp))
     level = float(np.log(0.2 / 0.8))
     dense = grid.evaluate_grid(fn, resolution=64)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from jaxsc.models import layers, unet
+from jaxsc.models import layers, unet, winograd
 
 
 def numpy_conv(x, kernel):
@@ -45,7 +45,7 @@ def test_conv_same_matches_numpy(d, c, o, size):
   rng = np.random.default_rng(d)
   x = rng.standard_normal((2,) + (size,) * d + (c,)).astype(np.float32)
   kernel = rng.standard_normal((3,) * d + (c, o)).astype(np.float32)
-  got = np.asarray(layers.conv_same(jnp.asarray(x), jnp.asarray(kernel)))
+  got = np.asarray(winograd.conv_same(jnp.asarray(x), jnp.asarray(kernel)))
   expected = numpy_conv(x, kernel)
   # F(4, 3)'s transforms hold entries up to 8 and 1/24: float32 errors
   # are ~3e-5 of the output's scale, not of each value.
@@ -75,7 +75,7 @@ def test_conv_same_gradient_matches_lax(d, size):
       dimension_numbers=(spec, spec[1:-1] + "IO", spec),
       precision="highest")
 
-  got = jax.jit(jax.grad(lambda *a: loss(layers.conv_same, *a), (0, 1)))(
+  got = jax.jit(jax.grad(lambda *a: loss(winograd.conv_same, *a), (0, 1)))(
     x, kernel)
   want = jax.grad(lambda *a: loss(lax_conv, *a), (0, 1))(x, kernel)
   for g, w in zip(got, want, strict=True):

@@ -8,7 +8,7 @@ from flax import nnx
 
 from jaxsc.models import factory, occupancy
 from jaxsc.types import FeatureField, Lattice, PointCloud
-from jaxsc.uncertainty import transforms
+from jaxsc.uncertainty import measures, transforms
 
 TINY = {"hidden_dim": 4, "feature_dim": 4, "num_blocks": 2,
         "unet_channels": (4, 8), "unet_groups": 2}
@@ -59,8 +59,9 @@ def test_gradient_equals_finite_differences_in_float64(num_classes, of,
 
     def scalar(p):
       logits = fns.logits(params, field, jnp.asarray(p))
-      return occupancy._scalar_occupancy(logits, num_classes, of,
-                                         class_index)
+      if num_classes == 3:
+        logits = measures.class_vs_rest_logit(logits, class_index, xnp=jnp)
+      return logits if of == "logit" else jax.nn.sigmoid(logits)
 
     _, grad = fns.logits_and_grad(params, field, points, of=of,
                                   class_index=class_index)
@@ -186,8 +187,8 @@ def test_unknown_gradient_target_raises():
   field = fns.encode(params, cloud)
   with pytest.raises(ValueError, match="of must be"):
     fns.logits_and_grad(params, field, points, of="entropy")
-  with pytest.raises(ValueError, match="class_index"):
-    occupancy.class_logit(jnp.zeros((2, 3)), 3)
+  with pytest.raises(ValueError, match="cls must be"):
+    measures.class_vs_rest_logit(jnp.zeros((2, 3)), 3, xnp=jnp)
 
 
 class NoisyModel(nnx.Module):

@@ -71,7 +71,8 @@ class GradientRuleTest(parameterized.TestCase):
     np.testing.assert_array_equal(got.occupied, want.occupied)
 
   def test_rejects_bad_thresholds(self):
-    with pytest.raises(ValueError, match="tau_u must be below tau"):
+    with pytest.raises(ValueError,
+                       match=r"tau_u \(0.4\) must be below tau \(0.3\)"):
       rules.gradient_rule(np.zeros(2), np.zeros(2), tau=0.3, tau_u=0.4)
     with pytest.raises(ValueError, match="tau must be"):
       rules.gradient_rule(np.zeros(2), np.zeros(2), tau=1.0, tau_u=0.4)

@@ -7,7 +7,7 @@ import pytest
 from absl.testing import absltest
 
 from jaxsc.types import Lattice
-from jaxsc.uncertainty import transforms
+from jaxsc.uncertainty import measures, transforms
 
 
 def _sphere_logits(params, field, points):
@@ -94,7 +94,7 @@ class ClassVsRestTest(absltest.TestCase):
     logits = np.random.default_rng(2).normal(0, 3, (4, 5, 3))
     softmax = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
     for cls in range(3):
-      binary = transforms.class_vs_rest_logit(logits, cls)
+      binary = measures.class_vs_rest_logit(logits, cls)
       np.testing.assert_allclose(1 / (1 + np.exp(-binary)),
                                  softmax[..., cls], rtol=1e-10)
 
@@ -106,11 +106,11 @@ class ClassVsRestTest(absltest.TestCase):
     points = np.random.default_rng(3).normal(size=(2, 6, 3)).astype(
       np.float32)
     got = jax.jit(transforms.class_vs_rest(logits_fn, 2))(2.0, 3.0, points)
-    want = transforms.class_vs_rest_logit(
+    want = measures.class_vs_rest_logit(
       np.asarray(logits_fn(2.0, 3.0, points)), 2)
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="cls"):
-      transforms.class_vs_rest_logit(np.zeros((2, 3)), 3)
+      measures.class_vs_rest_logit(np.zeros((2, 3)), 3)
 
 
 if __name__ == "__main__":

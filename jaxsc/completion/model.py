@@ -1,0 +1,377 @@
+"""The Python API: load a model, complete your own captures.
+
+  import jaxsc
+  model = jaxsc.load_model("trinary")          # or a path to a .npz
+  result = model.complete(points=cloud, gravity=(0, 1, 0))
+  result.occupied_mesh, result.uncertain_mesh   # trimesh, your frame
+  result.save("out/view_007")
+  results = model.complete_many([{"points": a}, {"depth": d, "intrinsics":
+                                                 (fx, fy, cx, cy)}])
+
+The pipeline of one view: `prepare` (cleanup, gravity-aligned frame,
+resampling, net frame, as in training) -> `grids` (encode, the occupied
+and uncertain fields of the method on a dense or multiresolution grid) ->
+marching cubes and components -> `CompletionResult` in the caller's frame
+and units.
+
+Model files are `jaxsc.models.params_io` `.npz` files (never unpickled).
+Beside `model.npz`, an optional `model.json` holds what training does not
+store in it: `num_points` (the input size), `threshold` and
+`uncertain_threshold` (tau and tau_u tuned on validation views), and
+optionally `gradient_of` ("logit" or "prob") and `num_samples`. Without
+it, a training run's `config.json` beside the file gives `num_points`.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import pathlib
+import time
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from jaxsc.completion import grids, methods, preprocess
+from jaxsc.completion import settings as settings_lib
+from jaxsc.completion.prepare import PreparedView, prepare_view, to_capture
+from jaxsc.completion.result import CompletionResult, grid_bounds, voxel_centres
+from jaxsc.completion.settings import Settings
+from jaxsc.geometry import cameras
+from jaxsc.io.errors import InputError
+from jaxsc.types import PointCloud
+
+ASSET_DIR = pathlib.Path(__file__).parents[1] / "assets" / "models"
+MODEL_NAMES = ("trinary", "binary", "dropout", "vae")
+DEFAULT_NUM_POINTS = 3000
+
+def model_path(name_or_path: str | pathlib.Path) -> pathlib.Path:
+  """The file of a committed model name, or the path itself."""
+  if isinstance(name_or_path, str) and name_or_path in MODEL_NAMES:
+    path = ASSET_DIR / f"{name_or_path}.npz"
+    if not path.is_file():
+      raise InputError(name_or_path, f"the default model is not installed "
+                       f"({path} is missing); pass a trained model file, "
+                       f"e.g. --model runs/x/model_best.npz")
+    return path
+  path = pathlib.Path(name_or_path)
+  if not path.is_file():
+    raise InputError(path, "no such model file" + (
+      "" if path.suffix else f"; known model names: {MODEL_NAMES}"))
+  return path
+
+
+def read_metadata(path: pathlib.Path) -> dict:
+  """The model's `<stem>.json`, or what its training run's config says."""
+  side = path.with_suffix(".json")
+  if side.is_file():
+    try:
+      data = json.loads(side.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+      raise InputError(side, f"corrupt model metadata ({err})") from None
+    if not isinstance(data, dict):
+      raise InputError(side, "model metadata must be a JSON object")
+    return data
+  run_config = path.parent / "config.json"
+  if run_config.is_file():
+    try:
+      data = json.loads(run_config.read_text())
+      return {"num_points": int(data["data"]["num_points"])}
+    except (ValueError, KeyError, TypeError):
+      pass
+  return {}
+
+
+def load_model(name_or_path: str | pathlib.Path) -> Model:
+  """Loads a committed model by name or a model file by path.
+
+  Loaded models are cached per file (and its metadata's modification
+  time), so loading one again reuses its compiled functions.
+
+  Args:
+    name_or_path: "trinary", "binary", "dropout", "vae" (the models in
+      `jaxsc/assets/models/`), or a `.npz` written by
+      `jaxsc.models.params_io.save_params` (e.g. a run's `model_best.npz`).
+
+  Returns:
+    The `Model`.
+
+  Raises:
+    InputError: naming the file, if it is missing, corrupt or incompatible.
+  """
+  path = model_path(name_or_path).resolve()
+  name = (name_or_path if isinstance(name_or_path, str)
+          and name_or_path in MODEL_NAMES else path.stem)
+  stamps = tuple(_stamp(p) for p in (path, path.with_suffix(".json"),
+                                     path.parent / "config.json"))
+  return _load_model(str(path), name, stamps)
+
+
+def _stamp(path: pathlib.Path) -> tuple[int, int] | None:
+  try:
+    stat = path.stat()
+  except OSError:
+    return None
+  return (stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_model(path: str, name: str, stamps: tuple) -> Model:
+  """`load_model` of a resolved path; `stamps` key the cache."""
+  del stamps
+  from jaxsc.models import params_io
+
+  path = pathlib.Path(path)
+  try:
+    module, config = params_io.load_model(path)
+  except ValueError as err:
+    text = str(err)
+    prefix = f"{path}: "
+    raise InputError(path, text[len(prefix):] if text.startswith(prefix)
+                     else text) from None
+  return Model(module, config, path=path, name=name,
+               metadata=read_metadata(path))
+
+
+class Model:
+  """A loaded occupancy model with its completion methods.
+
+  Attributes:
+    name: the model's name (asset name or file stem).
+    path: its file.
+    config: the model config (`jaxsc.models.factory`).
+    metadata: its `<stem>.json` (see the module docstring).
+    num_points: input points per view.
+    padding: the net cube's padding.
+    default_method: the method `complete` uses unless told otherwise.
+  """
+
+  def __init__(self, module, config: Mapping, *, path: pathlib.Path,
+               name: str, metadata: Mapping | None = None):
+    from jaxsc.models import occupancy
+
+    self.functions, self.params = occupancy.occupancy_functions(module)
+    self.config = dict(config)
+    self.path = pathlib.Path(path)
+    self.name = name
+    self.metadata = dict(metadata or {})
+    self.arch = str(self.config.get("arch"))
+    self.num_classes = self.functions.num_classes
+    self.padding = self.functions.padding
+    self.num_points = int(self.metadata.get("num_points", DEFAULT_NUM_POINTS))
+    if self.num_points < 1:
+      raise InputError(self.path, f"num_points must be >= 1, got "
+                       f"{self.num_points}")
+    self.default_method = methods.default_method(self.arch, self.num_classes)
+    self._digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
+    self._fields = {}
+
+  @property
+  def id(self) -> str:
+    """`name:sha256-prefix`, naming these exact weights."""
+    return f"{self.name}:{self._digest[:12]}"
+
+  def describe(self) -> dict:
+    """The model's record in `result.json`."""
+    return {"id": self.id, "path": str(self.path), "arch": self.arch,
+            "num_classes": self.num_classes, "num_points": self.num_points,
+            "padding": self.padding, "sha256": self._digest}
+
+  def settings(self, *, method: str | None = None,
+               threshold: float | None = None,
+               uncertain_threshold: float | None = None,
+               resolution: int = 128, multires: bool = True,
+               frame: str = "input",
+               cleanup: preprocess.Cleanup | None = None,
+               seed: int = 0) -> Settings:
+    """Resolves defaults (the model's tuned thresholds) and validates.
+
+    Raises:
+      InputError: if the model cannot run the method.
+      ValueError: for a bad option value.
+    """
+    method = method or self.default_method
+    try:
+      description = methods.get(method)
+    except ValueError as err:
+      raise InputError(self.path, str(err)) from None
+    reason = description.incompatibility(self.arch, self.num_classes)
+    if reason is not None:
+      raise InputError(self.path, reason)
+    tau, tau_u = description.thresholds
+    tau = float(self.metadata.get("threshold", tau) if threshold is None
+                else threshold)
+    tau_u = float(self.metadata.get("uncertain_threshold", tau_u)
+                  if uncertain_threshold is None else uncertain_threshold)
+    description.check_thresholds(tau, tau_u)
+    settings_lib.base_resolution(resolution, multires)
+    if frame not in settings_lib.FRAMES:
+      raise ValueError(f"frame must be one of {settings_lib.FRAMES}, got "
+                       f"{frame!r}")
+    return Settings(method, tau, tau_u, int(resolution), bool(multires),
+                    frame, cleanup or preprocess.Cleanup(), int(seed))
+
+  def fields(self, settings: Settings) -> methods.RegionFields:
+    """The jitted fields of a method, built once per thresholds."""
+    key = (settings.method, settings.threshold, settings.uncertain_threshold)
+    if key not in self._fields:
+      self._fields[key] = methods.region_fields(
+        self.functions, *key,
+        num_samples=int(self.metadata.get("num_samples", 20)),
+        gradient_of=str(self.metadata.get("gradient_of", "logit")))
+    return self._fields[key]
+
+  def complete(self, points=None, *, depth=None, intrinsics=None, mask=None,
+               camera_to_world=None, gravity=None, units: str = "m",
+               source: str | None = None, **options) -> CompletionResult:
+    """Completes one view.
+
+    Args:
+      points: `(n, 3)` camera-frame cloud (OpenCV axes) in `units`; or
+      depth: `(h, w)` z-depth, float in `units` or uint16 millimetres,
+        with `intrinsics` (`Intrinsics`, `(fx, fy, cx, cy)` or a 3x3 K)
+        and an optional `(h, w)` bool `mask`.
+      camera_to_world: `(4, 4)` camera pose in a z-up world (translation
+        in `units`); or
+      gravity: `(3,)` gravity in camera coordinates. Without either the
+        camera is assumed upright (and the result's warnings say so).
+      units: "m", "cm" or "mm": the inputs' and the outputs' unit.
+      source: a name for the view in errors and results.
+      **options: `Model.settings` keyword arguments (method, threshold,
+        uncertain_threshold, resolution, multires, frame, cleanup, seed).
+
+    Returns:
+      The `CompletionResult`.
+    """
+    item = dict(points=points, depth=depth, intrinsics=intrinsics,
+                mask=mask, camera_to_world=camera_to_world, gravity=gravity,
+                source=source)
+    return self.complete_many([item], units=units, batch_size=1,
+                              **options)[0]
+
+  def complete_many(self, inputs: Sequence, *, units: str = "m",
+                    batch_size: int = 8, return_errors: bool = False,
+                    progress: Callable[[int], None] | None = None,
+                    **options) -> list:
+    """Completes many views, `batch_size` at a time through one program.
+
+    Every batch has the same shapes (clouds padded to `num_points`, the
+    last batch padded with copies), so a call compiles each field once.
+
+    Args:
+      inputs: `Capture`s or mappings of `complete`'s keyword arguments.
+      units: the unit of mapping inputs (a `Capture` carries its own).
+      batch_size: views per compiled call.
+      return_errors: put each failing view's `InputError` in its place
+        instead of raising it.
+      progress: called with the number of views finished after each batch.
+      **options: `Model.settings` keyword arguments.
+
+    Returns:
+      One `CompletionResult` (or `InputError`) per input, in order.
+    """
+    if not isinstance(batch_size, int) or batch_size < 1:
+      raise ValueError(f"batch_size must be a positive integer, got "
+                       f"{batch_size!r}")
+    settings = self.settings(**options)
+    out, ready = [None] * len(inputs), []
+    for index, item in enumerate(inputs):
+      # A generator per view: a view's subsample and RANSAC do not depend
+      # on its place in the batch.
+      rng = np.random.default_rng(settings.seed)
+      try:
+        ready.append((index, prepare_view(to_capture(item, units),
+                                          settings, self.num_points, rng)))
+      except InputError as err:
+        if not return_errors:
+          raise
+        out[index] = err
+        if progress is not None:
+          progress(1)
+    for start in range(0, len(ready), batch_size):
+      batch = ready[start:start + batch_size]
+      results = self._run([view for _, view in batch], settings, batch_size)
+      for (index, _), result in zip(batch, results, strict=True):
+        out[index] = result
+      if progress is not None:
+        progress(len(batch))
+    return out
+
+  def _run(self, views: list[PreparedView], settings: Settings,
+           batch_size: int) -> list[CompletionResult]:
+    """Encodes, evaluates and meshes one batch of prepared views."""
+    padded = views + [views[-1]] * (batch_size - len(views))
+    cloud = PointCloud(points=np.stack([v.cloud for v in padded]),
+                       mask=np.stack([v.mask for v in padded]))
+    grids = self.region_grids(cloud, settings)
+    return [self._result(view, grids.occupied[i], grids.uncertain[i],
+                         grids.fields, settings,
+                         dict(grids.timings, batch_size=len(views)))
+            for i, view in enumerate(views)]
+
+  def encode_views(self, cloud: PointCloud, settings: Settings, *,
+                   fields: methods.RegionFields | None = None
+                   ) -> grids.EncodedViews:
+    """Encodes net-frame clouds and means the rule's statistic per view.
+
+    Args:
+      cloud: `(b, n, 3)` net-frame points with their `(b, n)` mask.
+      settings: from `Model.settings`.
+      fields: the method's fields, default `Model.fields(settings)` (pass
+        others, e.g. built with another `gradient_of`).
+
+    Returns:
+      The `grids.EncodedViews` of the `b` clouds.
+    """
+    fields = self.fields(settings) if fields is None else fields
+    return grids.encode_views(self.params, fields, cloud, settings,
+                              self.padding)
+
+  def region_grids(self, cloud: PointCloud, settings: Settings
+                   ) -> grids.RegionGrids:
+    """Encodes net-frame clouds and evaluates both fields on the grid.
+
+    The path of `complete_many` after its preparation, for callers that
+    hold net-frame clouds already (evaluation on a dataset, benchmarks).
+
+    Args:
+      cloud: `(b, n, 3)` net-frame points with their `(b, n)` mask.
+      settings: from `Model.settings`.
+
+    Returns:
+      The `grids.RegionGrids` of the `b` clouds.
+    """
+    return grids.region_grids(self.params, self.fields(settings), cloud,
+                              settings, self.padding)
+
+  def _result(self, view: PreparedView, occupied: np.ndarray,
+              uncertain: np.ndarray, fields, settings: Settings,
+              timings: dict) -> CompletionResult:
+    """Labels, meshes and points of one view, in its output frame."""
+    clock = time.perf_counter()
+    is_occupied = occupied >= fields.occupied_level
+    labels = np.where(is_occupied, 1, np.where(
+      uncertain >= fields.uncertain_level, 2, 0)).astype(np.uint8)
+    affine = view.net_to_output
+    occupied_mesh, uncertain_mesh = grids.region_meshes(
+      occupied, uncertain, fields, settings, padding=self.padding,
+      affine=affine)
+    centres = voxel_centres(labels, 2, self.padding)
+    timings = dict(timings, prepare=view.seconds,
+                   meshing=time.perf_counter() - clock)
+    return CompletionResult(
+      source=view.capture.source, occupied_mesh=occupied_mesh,
+      uncertain_mesh=uncertain_mesh,
+      uncertain_points=cameras.apply_transform(affine, centres),
+      points=cameras.apply_transform(view.out_from_camera, view.points),
+      labels=labels, occupied_field=occupied.astype(np.float32),
+      uncertain_field=uncertain.astype(np.float32),
+      grid_bounds=grid_bounds(self.padding), net_to_output=affine,
+      center=view.center, scale=view.scale,
+      camera_to_gravity=view.capture.camera_to_gravity,
+      method=settings.method, threshold=settings.threshold,
+      uncertain_threshold=settings.uncertain_threshold,
+      model=self.describe(), frame=view.frame,
+      frame_source=view.capture.frame_source, units=view.capture.units,
+      counts=view.counts, timings=timings, warnings=list(view.warnings))

@@ -1,0 +1,127 @@
+"""A picture of a completion, drawn headless: ray casting plus matplotlib.
+
+The occupied mesh (grey), the uncertain region (red, translucent, in front
+of the occupied surface only) and the input points (blue) are ray-cast with
+`jaxsc.render.raycast` (Embree on the CPU, no OpenGL) in the net frame, from the
+input camera's side, from the left and from behind, where the hidden part
+of the object (and so the uncertain region) usually lies.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: must precede pyplot
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxsc import atomic  # noqa: E402
+from jaxsc.geometry import cameras  # noqa: E402
+from jaxsc.meshing import marching  # noqa: E402
+from jaxsc.render import raycast
+
+# (title, azimuth about z from +x, elevation), degrees, net frame: the
+# camera looked along +x, so it stood at azimuth 180.
+VIEWS = (("input camera side", 180.0, 25.0), ("left", 90.0, 25.0),
+         ("behind (hidden side)", 0.0, 25.0))
+_SIZE = 320
+_DISTANCE = 4.0
+# Net-frame radius the picture shows: the cloud fills [-0.5, 0.5]^3 and the
+# completion may reach past it.
+_RADIUS = 1.1
+_OCCUPIED = np.array([0.72, 0.72, 0.72])
+_UNCERTAIN = np.array([0.9, 0.05, 0.05])
+_ALPHA = 0.5
+_LIGHT = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])
+
+
+def _camera(azimuth_deg: float, elevation_deg: float):
+  a, e = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
+  eye = _DISTANCE * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a),
+                              np.sin(e)])
+  focal = 0.5 * _SIZE * _DISTANCE / _RADIUS / 1.15
+  intrinsics = cameras.Intrinsics(focal, focal, (_SIZE - 1) / 2,
+                                  (_SIZE - 1) / 2, _SIZE, _SIZE)
+  return intrinsics, cameras.look_at(eye, np.zeros(3))
+
+
+def _render(renderer, intrinsics, world_to_camera):
+  if renderer is None:
+    return raycast.empty_render(intrinsics)
+  return renderer.render(intrinsics, world_to_camera)
+
+
+def _shade(normals: np.ndarray) -> np.ndarray:
+  return (0.35 + 0.65 * np.abs(normals @ _LIGHT))[..., None]
+
+
+def draw(occupied, uncertain, points, azimuth_deg: float,
+         elevation_deg: float) -> tuple[np.ndarray, np.ndarray]:
+  """One view of the scene.
+
+  Args:
+    occupied: `Renderer` of the occupied mesh, or None if empty.
+    uncertain: `Renderer` of the uncertain mesh, or None if empty.
+    points: `(n, 3)` net-frame input points.
+    azimuth_deg: camera azimuth about the net frame's z axis.
+    elevation_deg: camera elevation.
+
+  Returns:
+    image: `(s, s, 3)` float RGB in [0, 1].
+    uv: `(k, 2)` pixel coordinates of the visible input points.
+  """
+  intrinsics, world_to_camera = _camera(azimuth_deg, elevation_deg)
+  occ = _render(occupied, intrinsics, world_to_camera)
+  unc = _render(uncertain, intrinsics, world_to_camera)
+  image = np.ones((_SIZE, _SIZE, 3))
+  image[occ.hit] = (_OCCUPIED * _shade(occ.normals))[occ.hit]
+  front = unc.hit & (~occ.hit | (unc.depth < occ.depth))
+  red = _UNCERTAIN * _shade(unc.normals)
+  image[front] = (1 - _ALPHA) * image[front] + _ALPHA * red[front]
+  uv, z = cameras.project(cameras.apply_transform(world_to_camera, points),
+                          intrinsics)
+  pix = np.rint(np.nan_to_num(uv, nan=-1.0)).astype(int)
+  inside = ((pix >= 0) & (pix < _SIZE)).all(axis=1) & (z > 0)
+  surface = occ.depth[pix[inside, 1], pix[inside, 0]]
+  # Points behind the occupied surface are hidden; 0.03 net units of slack
+  # keep the points that lie on it.
+  visible = np.zeros(len(points), bool)
+  visible[inside] = (surface == 0) | (z[inside] <= surface + 0.03)
+  return np.clip(image, 0.0, 1.0), uv[visible]
+
+
+def write_preview(path: str | os.PathLike, result) -> None:
+  """Draws a `CompletionResult` from three sides into a PNG.
+
+  Args:
+    path: the PNG to write (temporary name, then renamed).
+    result: the completion.
+  """
+  path = pathlib.Path(path)
+  to_net = np.linalg.inv(result.net_to_output)
+  renderers = []
+  for mesh in (result.occupied_mesh, result.uncertain_mesh):
+    renderers.append(raycast.Renderer(marching.transform_mesh(mesh, to_net))
+                     if len(mesh.faces) else None)
+  points = cameras.apply_transform(to_net, np.asarray(result.points))
+  fig, axes = plt.subplots(1, len(VIEWS), figsize=(3.3 * len(VIEWS), 3.6))
+  for ax, (title, azimuth, elevation) in zip(axes, VIEWS, strict=True):
+    image, uv = draw(*renderers, points, azimuth, elevation)
+    ax.imshow(image, interpolation="nearest")
+    ax.scatter(uv[:, 0], uv[:, 1], s=0.3, c="tab:blue", linewidths=0)
+    ax.set_xlim(0, _SIZE - 1)
+    ax.set_ylim(_SIZE - 1, 0)
+    ax.set_title(title, fontsize=9)
+    ax.set_axis_off()
+  fig.suptitle(f"{result.name}: {result.method}, occupied (grey), uncertain "
+               "(red), input (blue)", fontsize=9)
+  fig.tight_layout()
+  try:
+    with atomic.replacing(path) as tmp:
+      fig.savefig(tmp, dpi=100, format="png")
+  finally:
+    plt.close(fig)

@@ -1,0 +1,23 @@
+"""The paper's trinary ConvONet (free / occupied / uncertain), grid 32^3.
+
+  jaxsc data --output=data/mugs
+  jaxsc train --config=jaxsc/configs/trinary_grid32.py \
+      --workdir=runs/trinary_grid32 --config.data.directory=data/mugs
+
+Unweighted per-point 3-way cross-entropy, batch 32, AdamW lr 1e-4; the
+best validation F1 of the occupied class (tau = 0.5) selects the
+checkpoint, and the uncertain class is scored with p_uncertain >= 0.5.
+Tune both thresholds on the validation split afterwards (`jaxsc sweep`).
+
+Result: not yet trained.
+"""
+
+from jaxsc.configs import default
+
+
+def get_config(arg=None):
+  """The binary defaults with the three-class head."""
+  del arg
+  config = default.get_config()
+  config.model.num_classes = 3
+  return config

@@ -1,0 +1,158 @@
+"""Reports of an evaluation: the paper's table, markdown, JSON and CSV.
+
+  rows = views.evaluate_views(model, "data/mugs", split="test")
+  report.write_csv("eval/views.csv", rows)
+  print(report.summary_table({"trinary": views.mean_view_metrics(rows)}))
+
+Tables print percent (CD x100), methods as columns and metrics as rows, as
+the paper's Tables I and II. Files are written to a temporary name, then
+renamed (`jaxsc.atomic`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from jaxsc import atomic
+
+# (row label, metric key suffix, higher is better); all printed x100.
+_REGION_ROWS = (("IoU", "iou", True), ("F1", "f1", True),
+                ("Prec.", "precision", True), ("Rec.", "recall", True),
+                ("CD", "chamfer_l1", False))
+_GRASP_ROWS = (("GER", "ger", False), ("GCR", "gcr", False),
+               ("GMR", "gmr", False))
+_BLOCKS = (((("occupied region", "occupied"),
+             ("uncertain region", "uncertain")), _REGION_ROWS),
+           ((("uncertainty ignored", "ignored"),
+             ("uncertainty considered", "considered")), _GRASP_ROWS))
+_LABEL_WIDTH = 8
+
+
+def _cell(value: float, best: float | None, width: int) -> str:
+  """One number in the paper's units, starred when best in its group."""
+  if math.isnan(value):
+    return f"{'-':>{width}} "
+  return f"{100.0 * value:>{width}.2f}{'*' if value == best else ' '}"
+
+
+def _block(methods, results, groups, rows, width: int) -> list[str]:
+  """Title, header and metric lines of one half of the table."""
+  span = len(methods) * (width + 1)
+  title = " " * _LABEL_WIDTH + " | ".join(f"{t:^{span}}" for t, _ in groups)
+  header = " " * _LABEL_WIDTH + " | ".join(
+    "".join(f"{m:>{width}} " for m in methods) for _ in groups)
+  lines = ["-" * len(header), title, header]
+  for name, key, higher in rows:
+    cells = []
+    for _, prefix in groups:
+      values = [float(results[m].get(f"{prefix}/{key}", math.nan))
+                for m in methods]
+      finite = [v for v in values if not math.isnan(v)]
+      best = (max if higher else min)(finite) if finite else None
+      cells.append("".join(_cell(v, best, width) for v in values))
+    label = f"{name} {'↑' if higher else '↓'}"
+    lines.append(f"{label:<{_LABEL_WIDTH}}" + " | ".join(cells))
+  return lines
+
+
+def summary_table(results: Mapping[str, Mapping[str, float]]) -> str:
+  """The paper's results table: methods as columns, metrics as rows.
+
+  Two blocks as in Tables I-II: segmentation metrics (IoU, F1, precision,
+  recall, CD) of the occupied | uncertain region, then the grasp risks
+  (GER, GCR, GMR) with uncertainty ignored | considered. Values print in
+  percent (CD x100); the best of each row and group is starred; missing or
+  undefined values print as "-". IEQ needs a grasp planner and is absent.
+
+  Args:
+    results: `{method: {metric key: value}}` with the keys of
+      `view_metrics` (mean over views, e.g. by `mean_metrics`) plus
+      `"occupied/chamfer_l1"` and `"uncertain/chamfer_l1"`.
+
+  Returns:
+    The table as text, one line per row.
+  """
+  if not results:
+    raise ValueError("results: need at least one method")
+  methods = list(results)
+  width = max(7, *(len(m) for m in methods))
+  lines = []
+  for groups, rows in _BLOCKS:
+    lines += _block(methods, results, groups, rows, width)
+  return "\n".join(lines)
+
+
+def write_csv(path, rows: Sequence[Mapping[str, object]]) -> None:
+  """Writes per-view rows (e.g. `{"view": ..., **view_metrics}`) as CSV.
+
+  Columns are the union of the rows' keys in first-seen order; missing
+  entries are empty. The file is written to a temporary name in the same
+  folder, then renamed.
+
+  Args:
+    path: output file.
+    rows: one mapping per view.
+  """
+  keys = list(dict.fromkeys(k for row in rows for k in row))
+  text = io.StringIO()
+  writer = csv.DictWriter(text, fieldnames=keys, restval="",
+                          lineterminator="\n")
+  writer.writeheader()
+  for row in rows:
+    writer.writerow({k: _plain(v) for k, v in row.items()})
+  atomic.write_text(path, text.getvalue())
+
+
+def _plain(value):
+  """numpy scalars as Python numbers, so CSV cells read back as floats."""
+  return value.item() if isinstance(value, np.generic | np.ndarray) else value
+
+
+def finite_or_none(value) -> float | None:
+  """A float for JSON, None for NaN (JSON has no NaN)."""
+  value = float(value)
+  return None if math.isnan(value) else value
+
+
+def summary_markdown(means: Mapping[str, Mapping[str, float]],
+                     columns: Mapping[str, Mapping], info: Mapping) -> str:
+  """`summary.md`: the settings, each column's model, the paper's table.
+
+  Args:
+    means: `{column: mean metrics}` (`metrics.mean_metrics`).
+    columns: `{column: {"model", "method", "threshold",
+      "uncertain_threshold", "views"}}`.
+    info: `{name: value}` lines of the header (dataset, split, ...).
+
+  Returns:
+    Markdown text.
+  """
+  lines = ["# jaxsc evaluate", ""]
+  lines += [f"- {key}: {value}" for key, value in info.items()]
+  lines += ["", "| column | model | method | tau | tau_u | views |",
+            "| --- | --- | --- | --- | --- | --- |"]
+  for name, column in columns.items():
+    lines.append(f"| {name} | {column['model']} | {column['method']} | "
+                 f"{column['threshold']:.3g} | "
+                 f"{column['uncertain_threshold']:.3g} | "
+                 f"{column['views']} |")
+  lines += ["", "Percent (CD x100), mean over views; * marks the best of "
+            "each row and group.", "", "```text",
+            summary_table(means), "```", ""]
+  return "\n".join(lines)
+
+
+def summary_json(means: Mapping[str, Mapping[str, float]],
+                 columns: Mapping[str, Mapping], info: Mapping) -> str:
+  """`summary.json`: what `summary_markdown` shows, NaN as null."""
+  data = {"info": dict(info), "columns": {
+    name: {**column, "metrics": {k: finite_or_none(v) for k, v in
+                                 means[name].items()}}
+    for name, column in columns.items()}}
+  return json.dumps(data, indent=1) + "\n"

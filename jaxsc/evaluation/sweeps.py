@@ -1,0 +1,282 @@
+"""Threshold sweeps: the paper's tuning of (tau, tau_u) on a split.
+
+  model = jaxsc.load_model("runs/trinary/model_best.npz")
+  result = sweeps.sweep_split(model, "data/mugs", split="val")
+  result.best                                  # (tau, tau_u)
+  sweeps.store_thresholds(model, result)       # into <model>.json
+
+A sweep runs the network once per view over the views `evaluation` scores
+and applies the method's rule for every pair of thresholds on the host
+(`uncertainty.thresholds.sweep_thresholds`), so the sweep's IoU at a pair
+is the evaluation's IoU at that pair.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from jaxsc import completion
+from jaxsc.completion import methods
+from jaxsc.data import dataset as dataset_lib
+from jaxsc.evaluation import metrics, report, thresholds, views
+
+
+@dataclasses.dataclass(frozen=True)
+class PointOutputs:
+  """A method's rule inputs at the labelled queries of `v` views.
+
+  Views are padded to `m` points with free points that no threshold
+  predicts: they add true negatives only, which IoU does not count, so
+  the sweep's per-view IoU is that of the real points.
+
+  Attributes:
+    method: a name of `methods.METHODS`.
+    labels: `(v, m)` uint8, 0 free, 1 occupied, 2 uncertain.
+    first: `(v, m)` float32, `Method.point_inputs`: trinary `p(occupied)`,
+      gradient logits, dropout and VAE mean probabilities.
+    second: `(v, m)` float32: trinary `p(uncertain)`, gradient norms,
+      variances.
+    reference: `(v, 1)` per-view mean of the rule's statistic.
+    counts: `(v,)` each view's real points; the rest is padding.
+    gradient_of: "logit" or "prob" (gradient method), else None.
+  """
+
+  method: str
+  labels: np.ndarray
+  first: np.ndarray
+  second: np.ndarray
+  reference: np.ndarray
+  counts: np.ndarray
+  gradient_of: str | None = None
+
+  def scores(self) -> np.ndarray:
+    """`(v, m)` the probability the occupancy threshold compares with."""
+    return methods.get(self.method).scores(self.first, self.second)
+
+  def uncertain(self, tau: float, tau_u: float) -> np.ndarray:
+    """`(v, m)` the rule's uncertain region at `(tau, tau_u)`."""
+    return methods.get(self.method).uncertain_mask(
+      self.first, self.second, tau, tau_u, self.reference)
+
+
+def collect_outputs(model: completion.Model, root: str, *,
+                    protocol: str = "novel_view", split: str = "val",
+                    method: str | None = None,
+                    gradient_of: str | None = None,
+                    max_views: int | None = None,
+                    max_queries: int | None = None, batch_size: int = 4,
+                    augment: bool = True, seed: int = 0,
+                    progress: Callable[[int], None] | None = None
+                    ) -> PointOutputs:
+  """Runs the network once over a split's views for a threshold sweep.
+
+  Args:
+    model: the model.
+    root: the dataset directory.
+    protocol: "view", "instance" or a full protocol name.
+    split: usually "val".
+    method: default the model's own.
+    gradient_of: the gradient method's "logit" or "prob"; default the
+      model's metadata (else "logit").
+    max_views: at most this many views (`select_views`).
+    max_queries: at most this many queries per view.
+    batch_size: views per compiled call.
+    augment: Algorithm 1's noise on the inputs.
+    seed: seeds the inputs and the sampling.
+    progress: called with the number of views done after each batch.
+
+  Returns:
+    The `PointOutputs`.
+  """
+  settings = model.settings(method=method, seed=seed)
+  method = settings.method
+  if gradient_of is None:
+    gradient_of = str(model.metadata.get("gradient_of", "logit"))
+  if gradient_of not in methods.GRADIENT_OF:
+    raise ValueError(f"gradient_of must be one of {methods.GRADIENT_OF}, got "
+                     f"{gradient_of!r}")
+  fields = methods.region_fields(
+    model.functions, method, settings.threshold,
+    settings.uncertain_threshold,
+    num_samples=int(model.metadata.get("num_samples", 20)),
+    gradient_of=gradient_of)
+  config = views.pipeline_config(model, augment=augment, seed=seed)
+  description = methods.get(method)
+  collected = []
+  for batch in views.view_batches(root, protocol, split, config,
+                                  max_views=max_views, batch_size=batch_size,
+                                  max_queries=max_queries):
+    encoded = model.encode_views(batch.cloud, settings, fields=fields)
+    outputs = views.query_outputs(model, fields, encoded.state,
+                                  batch.queries)
+    first, second = description.point_inputs(outputs)
+    for i, element in enumerate(batch.elements):
+      count = int(batch.counts[i])
+      collected.append((element["labels"], first[i, :count],
+                        second[i, :count], encoded.reference[i]))
+    if progress is not None:
+      progress(len(batch.elements))
+  width = max(len(v[0]) for v in collected)
+
+  def stack(k, fill, dtype):
+    return np.stack([np.pad(np.asarray(v[k], dtype), (0, width - len(v[k])),
+                            constant_values=fill) for v in collected])
+
+  return PointOutputs(
+    method, stack(0, metrics.FREE, np.uint8),
+    stack(1, description.pad_score, np.float32), stack(2, 0.0, np.float32),
+    np.stack([np.asarray(v[3], np.float32) for v in collected]),
+    np.array([len(v[0]) for v in collected]),
+    gradient_of if len(description.variants) > 1 else None)
+
+
+def sweep_outputs(outputs: PointOutputs, taus: Sequence[float] | None = None,
+                  taus_u: Sequence[float] | None = None
+                  ) -> thresholds.ThresholdSweep:
+  """Mean IoU of both regions over the threshold grid; the best pair.
+
+  Args:
+    outputs: from `collect_outputs`.
+    taus: increasing occupancy thresholds, default `methods.TAUS`.
+    taus_u: increasing uncertainty thresholds, default the method's
+      `Method.taus_u`.
+
+  Returns:
+    The `ThresholdSweep` (pairs with `tau_u >= tau` skipped, except for
+    the trinary rule, whose thresholds are independent).
+  """
+  description = methods.get(outputs.method)
+  taus = methods.TAUS if taus is None else taus
+  taus_u = description.taus_u if taus_u is None else taus_u
+  limit = description.max_tau_u
+  if limit is not None and not max(taus_u) < limit:
+    raise ValueError(f"taus_u: the {outputs.method} rule needs thresholds "
+                     f"below {limit}, got {max(taus_u)}")
+  return thresholds.sweep_thresholds(
+    outputs.scores(), outputs.labels, outputs.uncertain, taus, taus_u,
+    ordered=description.ordered)
+
+
+def best_uncertain_iou(sweep: thresholds.ThresholdSweep) -> float:
+  """The uncertain IoU of a sweep's best pair (NaN if undefined)."""
+  row = sweep.uncertain_iou[int(np.argmin(np.abs(sweep.taus
+                                                 - sweep.best_tau)))]
+  return float(np.nanmax(row)) if not np.isnan(row).all() else math.nan
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+  """A method's threshold sweep on a split.
+
+  Attributes:
+    method: the method swept.
+    sweep: the chosen sweep (for the gradient method, of the better
+      `gradient_of`).
+    gradient_of: the gradient method's better "logit" or "prob", else None.
+    sweeps: every variant's sweep by `gradient_of` (`{None: sweep}` for
+      the other methods).
+    num_views: views swept.
+  """
+
+  method: str
+  sweep: thresholds.ThresholdSweep
+  gradient_of: str | None
+  sweeps: dict
+  num_views: int
+
+  @property
+  def best(self) -> tuple[float, float]:
+    """`(tau, tau_u)` of maximum IoU (tau_u NaN if never defined)."""
+    return self.sweep.best_tau, self.sweep.best_tau_u
+
+  @property
+  def occupied_iou(self) -> float:
+    """The occupied IoU at the best tau."""
+    return float(np.nanmax(self.sweep.occupied_iou))
+
+  @property
+  def uncertain_iou(self) -> float:
+    """The uncertain IoU at the best pair (NaN if undefined)."""
+    return best_uncertain_iou(self.sweep)
+
+
+def sweep_split(model: completion.Model, root: str, *,
+                method: str | None = None,
+                taus: Sequence[float] | None = None,
+                taus_u: Sequence[float] | None = None,
+                **kwargs) -> SweepResult:
+  """Tunes a method's thresholds on a split, as the paper's Fig. "hyper".
+
+  For the gradient method both the gradient of the logit (official code)
+  and of the probability (paper) are swept; the one whose best pair has the
+  higher uncertain IoU wins (the logit on ties). Their occupied curves are
+  the same: the gradient only enters the uncertain rule.
+
+  Args:
+    model: the model.
+    root: the dataset directory.
+    method: default the model's own.
+    taus: see `sweep_outputs`.
+    taus_u: see `sweep_outputs`.
+    **kwargs: `collect_outputs` keyword arguments (protocol, split,
+      max_views, max_queries, batch_size, augment, seed, progress).
+
+  Returns:
+    The `SweepResult`.
+  """
+  method = method or model.default_method
+  variants = methods.get(method).variants
+  sweeps, num_views = {}, 0
+  for gradient_of in variants:
+    outputs = collect_outputs(model, root, method=method,
+                              gradient_of=gradient_of, **kwargs)
+    sweeps[gradient_of] = sweep_outputs(outputs, taus, taus_u)
+    num_views = len(outputs.labels)
+  # max() keeps the first of equals: the logit, the official choice.
+  chosen = max(variants, key=lambda v: _or_minus_inf(
+    best_uncertain_iou(sweeps[v])))
+  return SweepResult(method, sweeps[chosen], chosen, sweeps, num_views)
+
+
+def _or_minus_inf(value: float) -> float:
+  return -math.inf if math.isnan(value) else value
+
+
+def store_thresholds(model: completion.Model, result: SweepResult,
+                     tuned_on: Mapping | None = None) -> pathlib.Path:
+  """Writes the best pair into the model's sidecar `<model>.json`.
+
+  Other keys are kept (and `num_points`, which a training run's
+  `config.json` may have supplied, is written out, since a sidecar
+  replaces that fallback). A tau_u that no view defined is left as it was.
+
+  Args:
+    model: the model swept.
+    result: its `SweepResult`.
+    tuned_on: provenance stored under "tuned_on" (dataset, split, ...).
+
+  Returns:
+    The sidecar's path (written to a temporary name, then renamed).
+  """
+  path = model.path.with_suffix(".json")
+  data = dict(completion.read_metadata(model.path))
+  data["num_points"] = model.num_points
+  tau, tau_u = result.best
+  data["threshold"] = float(tau)
+  if not math.isnan(tau_u):
+    data["uncertain_threshold"] = float(tau_u)
+  if result.gradient_of is not None:
+    data["gradient_of"] = result.gradient_of
+  data["tuned_on"] = dict(tuned_on or {}, method=result.method,
+                          views=result.num_views,
+                          occupied_iou=report.finite_or_none(
+                            result.occupied_iou),
+                          uncertain_iou=report.finite_or_none(
+                            result.uncertain_iou))
+  dataset_lib.write_json(str(path), data)
+  return path

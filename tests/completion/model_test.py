@@ -1,0 +1,241 @@
+"""Tests of jaxsc.completion.model: models by name or path, complete_many.
+
+The model is a tiny random-weight ConvONet: its meshes are blobs, so the
+tests assert on frames, grids and fields, with thresholds taken from the
+fields' own quantiles so that every region compared is non-trivial.
+"""
+
+import io
+import os
+import sys
+import zipfile
+
+import jax
+import numpy as np
+import pytest
+import scipy.spatial
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
+
+import completion_helpers  # noqa: E402
+
+import jaxsc  # noqa: E402
+from jaxsc.completion import model as model_lib  # noqa: E402
+from jaxsc.completion import preprocess  # noqa: E402
+from jaxsc.geometry import cameras  # noqa: E402
+from jaxsc.io.errors import InputError  # noqa: E402
+from jaxsc.meshing import components  # noqa: E402
+
+RES = 32
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+  path = tmp_path_factory.mktemp("model") / "tiny.npz"
+  return completion_helpers.write_random_model(
+    path, completion_helpers.tiny_config(3), metadata={"num_points": 256})
+
+
+@pytest.fixture(scope="module")
+def model(model_path):
+  return jaxsc.load_model(model_path)
+
+
+@pytest.fixture(scope="module")
+def view():
+  return completion_helpers.mug_view()[1]
+
+
+@pytest.fixture(scope="module")
+def first(model, view):
+  return model.complete(points=view.points_cam,
+                        camera_to_world=view.camera_to_world, resolution=RES)
+
+
+def _tau(result, quantile=0.9):
+  return float(jax.nn.sigmoid(np.quantile(result.occupied_field, quantile)))
+
+
+def test_load_model_reads_metadata_and_caches(model, model_path):
+  assert model.num_points == 256 and model.default_method == "trinary"
+  assert jaxsc.load_model(str(model_path)) is model
+  assert model.id.startswith("tiny:")
+
+
+def test_names_resolve_to_assets(monkeypatch, tmp_path, model_path):
+  monkeypatch.setattr(model_lib, "ASSET_DIR", tmp_path)
+  with pytest.raises(InputError, match="default model is not installed"):
+    jaxsc.load_model("binary")
+  (tmp_path / "trinary.npz").write_bytes(model_path.read_bytes())
+  loaded = jaxsc.load_model("trinary")
+  assert loaded.name == "trinary" and loaded.num_points == 3000
+
+
+class _Boom:
+  def __reduce__(self):
+    return (open, ("/tmp/jaxsc_pickle_ran", "w"))
+
+
+def test_bad_model_files_fail_clearly_and_run_no_code(tmp_path, model_path):
+  with pytest.raises(InputError, match="no such model file"):
+    jaxsc.load_model(tmp_path / "none.npz")
+  (tmp_path / "junk.npz").write_bytes(b"not a zip")
+  with pytest.raises(InputError, match="not a readable jaxsc params file"):
+    jaxsc.load_model(tmp_path / "junk.npz")
+  with zipfile.ZipFile(model_path) as src, zipfile.ZipFile(
+      tmp_path / "cut.npz", "w") as dst:
+    for item in src.namelist()[1:]:
+      dst.writestr(item, src.read(item))
+  with pytest.raises(InputError, match="do not match"):
+    jaxsc.load_model(tmp_path / "cut.npz")
+  with zipfile.ZipFile(model_path) as src, zipfile.ZipFile(
+      tmp_path / "evil.npz", "w") as dst:
+    for item in src.namelist():
+      dst.writestr(item, src.read(item))
+    evil = io.BytesIO()
+    np.lib.format.write_array(evil, np.array([_Boom()], object),
+                              allow_pickle=True)
+    dst.writestr("evil.npy", evil.getvalue())
+  with pytest.raises(InputError):
+    jaxsc.load_model(tmp_path / "evil.npz")
+  assert not os.path.exists("/tmp/jaxsc_pickle_ran")
+
+
+def test_result_is_in_the_input_frame(first, view):
+  # No cleanup asked: every input point is kept and maps back exactly.
+  np.testing.assert_allclose(first.points, view.points_cam, atol=1e-6)
+  to_net = np.linalg.inv(first.net_to_output)
+  extent = np.ptp(cameras.apply_transform(to_net, first.points), axis=0)
+  # The net frame scales the model's 256 kept points to unit extent.
+  assert 1.0 - 1e-6 <= extent.max() < 1.1
+  assert first.frame == "camera" and first.frame_source == "extrinsic"
+  assert first.labels.shape == (RES,) * 3
+  assert first.counts["used"] == 256 and first.counts["input"] == len(
+    view.points_cam)
+  occupied = first.occupied_field >= np.log(
+    first.threshold / (1 - first.threshold))
+  np.testing.assert_array_equal(first.labels == 1, occupied)
+  assert len(first.uncertain_points) == int((first.labels == 2).sum())
+
+
+def test_rigid_motion_of_the_input_moves_the_meshes(model, view, first):
+  tau = _tau(first)
+  a = model.complete(points=view.points_cam,
+                     camera_to_world=view.camera_to_world, resolution=RES,
+                     threshold=tau)
+  # A pitch about the camera's (level) x axis keeps the camera's azimuth,
+  # so the gravity-aligned input is the same; a translation is free.
+  c, s = np.cos(0.3), np.sin(0.3)
+  motion = np.array([[1, 0, 0, 0.05], [0, c, -s, -0.02], [0, s, c, 0.1],
+                     [0, 0, 0, 1.0]])
+  b = model.complete(points=cameras.apply_transform(motion, view.points_cam),
+                     camera_to_world=view.camera_to_world @ np.linalg.inv(
+                       motion), resolution=RES, threshold=tau)
+  assert 0.02 < np.mean(a.labels == 1) < 0.5
+  assert np.mean(a.labels == b.labels) > 0.999
+  moved = cameras.apply_transform(motion, a.occupied_mesh.vertices)
+  distance, _ = scipy.spatial.cKDTree(b.occupied_mesh.vertices).query(moved)
+  assert distance.max() < 1e-4
+  np.testing.assert_allclose(b.net_to_output, motion @ a.net_to_output,
+                             atol=1e-6)
+
+
+def test_world_frame_and_units(model, view, first):
+  world = model.complete(points=view.points_cam * 1000, units="mm",
+                         camera_to_world=_mm(view.camera_to_world),
+                         frame="world", resolution=RES)
+  expected = cameras.apply_transform(view.camera_to_world, view.points_cam)
+  np.testing.assert_allclose(world.points, expected * 1000, atol=1e-3)
+  assert world.frame == "world" and world.units == "mm"
+  np.testing.assert_allclose(world.occupied_field, first.occupied_field,
+                             atol=1e-4)
+  assert world.volumes["occupied"] == pytest.approx(
+    first.volumes["occupied"] * 1e9, rel=1e-3)
+
+
+def _mm(pose):
+  pose = pose.copy()
+  pose[:3, 3] *= 1000
+  return pose
+
+
+def test_depth_input_equals_its_points(model, view, first):
+  depth = model.complete(depth=view.depth, intrinsics=view.intrinsics,
+                         camera_to_world=view.camera_to_world,
+                         resolution=RES)
+  np.testing.assert_allclose(depth.occupied_field, first.occupied_field,
+                             atol=1e-5)
+
+
+def test_batches_match_single_views_and_compile_once(model, view, first):
+  _, other = completion_helpers.mug_view(np.pi / 2)
+  items = [{"points": view.points_cam,
+            "camera_to_world": view.camera_to_world},
+           {"points": other.points_cam,
+            "camera_to_world": other.camera_to_world},
+           {"points": np.full((10, 3), np.nan)}]
+  results = model.complete_many(items, batch_size=2, resolution=RES,
+                                return_errors=True)
+  np.testing.assert_allclose(results[0].occupied_field, first.occupied_field,
+                             atol=1e-5)
+  assert isinstance(results[2], InputError)
+  assert "only 0 finite points" in str(results[2])
+  fields = model.fields(model.settings(resolution=RES))
+  before = fields.occupied._cache_size()
+  model.complete_many(items[:2] * 2, batch_size=2, resolution=RES)
+  assert fields.occupied._cache_size() == before
+
+
+def test_multires_agrees_with_dense(model, view):
+  kwargs = dict(points=view.points_cam, camera_to_world=view.camera_to_world,
+                resolution=64)
+  dense = model.complete(multires=False, **kwargs)
+  tau = _tau(dense)
+  multi = model.complete(threshold=tau, **kwargs)
+  dense = model.complete(multires=False, threshold=tau, **kwargs)
+  occupied = (dense.labels == 1, multi.labels == 1)
+  iou = (occupied[0] & occupied[1]).sum() / (occupied[0] | occupied[1]).sum()
+  assert iou > 0.99
+
+
+def test_cleanup_and_input_errors(model, view):
+  noisy = np.concatenate([view.points_cam, [[np.nan] * 3, [5.0, 5.0, 5.0]]])
+  result = model.complete(
+    points=noisy, gravity=(0, 1, 0), resolution=RES,
+    cleanup=preprocess.Cleanup(cluster=True))
+  assert result.counts["cluster"] == len(view.points_cam)
+  assert any("NaN" in w for w in result.warnings)
+  with pytest.raises(InputError, match="pass --units mm"):
+    model.complete(points=view.points_cam * 1000, resolution=RES)
+  with pytest.raises(InputError, match="needs a binary ConvONet"):
+    model.complete(points=view.points_cam, method="gradient")
+  with pytest.raises(ValueError, match="cannot be refined"):
+    model.complete(points=view.points_cam, resolution=48)
+  with pytest.raises(ValueError, match="exactly one"):
+    model.complete(resolution=RES)
+
+
+def test_save_writes_every_file(first, tmp_path):
+  written = first.save(tmp_path / "out", preview=False)
+  names = sorted(p.name for p in written)
+  assert names == ["mesh.ply", "result.json", "scene.glb", "uncertain.ply"]
+  assert not list((tmp_path / "out").glob(".*"))
+
+
+def test_gradient_method_with_a_binary_model(tmp_path, view):
+  path = completion_helpers.write_random_model(
+    tmp_path / "binary.npz", completion_helpers.tiny_config(1),
+    metadata={"num_points": 256, "threshold": 0.6,
+              "uncertain_threshold": 0.3})
+  binary = jaxsc.load_model(path)
+  assert binary.default_method == "gradient"
+  result = binary.complete(points=view.points_cam, gravity=(0, 1, 0),
+                           resolution=16)
+  assert (result.threshold, result.uncertain_threshold) == (0.6, 0.3)
+  level = np.log(0.3 / 0.7)
+  uncertain = (result.uncertain_field >= level) & (result.labels != 1)
+  assert uncertain.any()
+  np.testing.assert_array_equal(result.labels == 2, uncertain)
+  # The official filter keeps components of at least half the largest.
+  sizes = np.bincount(components.face_components(result.uncertain_mesh))
+  assert (sizes >= 0.5 * sizes.max()).all()
