@@ -19,17 +19,18 @@ import math
 
 import manifold3d
 import numpy as np
-import trimesh
 
+from jaxsc.shapes import handles
+from jaxsc.shapes.handles import arc as _arc
+from jaxsc.shapes.handles import to_trimesh as _to_trimesh
 from jaxsc.shapes.shape import Shape
 
 PROFILES = ("straight", "conical", "barrel")
 RIMS = ("flat", "rounded", "lip")
 HANDLES = ("none", "round", "d", "square")
-SECTIONS = ("circle", "ellipse", "rounded_square")
+SECTIONS = handles.SECTIONS
 
 SEGMENTS = 64  # around the body; ~4k to 11k triangles per mug in all.
-_SECTION_VERTS = 20
 _ARC_VERTS = 8
 
 
@@ -260,13 +261,6 @@ def _profile_heights(params: MugParams, lo: float, hi: float) -> np.ndarray:
   return np.linspace(lo, hi, count)
 
 
-def _arc(center, radius, start, stop, count=_ARC_VERTS):
-  """`(count, 2)` points of a circular arc, angles in radians."""
-  angle = np.linspace(start, stop, count)
-  return np.stack([center[0] + radius * np.cos(angle),
-                   center[1] + radius * np.sin(angle)], axis=1)
-
-
 def _outer_section(params: MugParams, rim: bool = True):
   """The filled (r, z) region under the outer surface, a CrossSection.
 
@@ -387,64 +381,10 @@ def section_polygon(params: MugParams) -> np.ndarray:
   Returns:
     `(k, 2)` float64 counter-clockwise polygon centred at the origin.
   """
-  angle = np.linspace(0.0, 2 * np.pi, _SECTION_VERTS, endpoint=False)
-  c, s = np.cos(angle), np.sin(angle)
-  if params.section == "rounded_square":
-    # Superellipse of exponent 4: flat sides, rounded corners.
-    c = np.sign(c) * np.abs(c) ** 0.5
-    s = np.sign(s) * np.abs(s) ** 0.5
-  return np.stack([0.5 * params.thickness * c, 0.5 * params.width * s],
-                  axis=1)
+  return handles.section_polygon(params.section, params.thickness,
+                                 params.width)
 
 
 def _handle_tube(params: MugParams):
   """Sweeps the cross-section along the handle path, capped at both ends."""
-  path = handle_path(params)
-  section = section_polygon(params)
-  tangent = np.gradient(path, axis=0)
-  tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-  # The path is planar (y = 0), so y is a twist-free binormal everywhere.
-  normal = np.stack([tangent[:, 1], -tangent[:, 0]], axis=1)
-  xz = path[:, None, :] + section[None, :, 0, None] * normal[:, None, :]
-  y = np.broadcast_to(section[None, :, 1], xz.shape[:2])
-  rings = np.stack([xz[..., 0], y, xz[..., 1]], axis=-1).reshape(-1, 3)
-  ends = np.array([[path[0, 0], 0.0, path[0, 1]],
-                   [path[-1, 0], 0.0, path[-1, 1]]])
-  vertices = np.concatenate([rings, ends])
-  faces = _tube_faces(len(path), len(section))
-  tube = trimesh.Trimesh(vertices, faces, process=False)
-  if tube.volume < 0:
-    faces = faces[:, ::-1]
-  mesh = manifold3d.Mesh(vert_properties=vertices.astype(np.float32),
-                         tri_verts=faces.astype(np.uint32))
-  solid = manifold3d.Manifold(mesh)
-  if solid.status() != manifold3d.Error.NoError:
-    raise RuntimeError(f"handle tube is not manifold: {solid.status()}")
-  return solid
-
-
-def _tube_faces(rings: int, verts: int) -> np.ndarray:
-  """Triangles of `rings` rings of `verts` vertices plus two end fans."""
-  i, j = np.meshgrid(np.arange(rings - 1), np.arange(verts), indexing="ij")
-  a = i * verts + j
-  b = i * verts + (j + 1) % verts
-  c = a + verts
-  d = b + verts
-  sides = np.concatenate([np.stack([a, b, d], -1), np.stack([a, d, c], -1)])
-  first, last = rings * verts, rings * verts + 1
-  ring = np.arange(verts)
-  cap0 = np.stack([np.full(verts, first), (ring + 1) % verts, ring], -1)
-  tail = (rings - 1) * verts
-  cap1 = np.stack([np.full(verts, last), tail + ring,
-                   tail + (ring + 1) % verts], -1)
-  return np.concatenate([sides.reshape(-1, 3), cap0, cap1])
-
-
-def _to_trimesh(solid, what: str) -> trimesh.Trimesh:
-  """A manifold3d solid as a float64 trimesh, checked for errors."""
-  if solid.status() != manifold3d.Error.NoError or solid.is_empty():
-    raise RuntimeError(f"manifold3d failed on the {what}: {solid.status()}")
-  mesh = solid.to_mesh64()
-  vertices = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
-  faces = np.asarray(mesh.tri_verts, dtype=np.int64)
-  return trimesh.Trimesh(vertices, faces, process=False)
+  return handles.sweep(handle_path(params), section_polygon(params))
