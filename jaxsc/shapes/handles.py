@@ -25,7 +25,6 @@ import numpy as np
 import trimesh
 
 STYLES = ("round", "d", "square", "ear", "hook", "triangle")
-CLOSED = ("round", "d", "square", "ear", "triangle")
 SECTIONS = ("circle", "ellipse", "rounded_square")
 
 _SECTION_VERTS = 20
@@ -125,8 +124,11 @@ def sample_handle(rng, style, jug, radius, height, wall, z_min, z_max,
   section = SECTIONS[rng.choice(3, p=[0.35, 0.35, 0.3])]
   thickness = rng.uniform(*((0.15, 0.32) if jug else (0.12, 0.3))) * r
   span = rng.uniform(*((0.5, 0.8) if jug else (0.4, 0.75))) * h
-  centre = rng.choice([rng.uniform(0.32, 0.42), rng.uniform(0.42, 0.58),
-                       rng.uniform(0.58, 0.7)], p=[0.2, 0.6, 0.2]) * h
+  # Centred, or (shorter) low or high on the body.
+  band = rng.choice(3, p=[0.2, 0.6, 0.2])
+  centre = rng.uniform(*((0.3, 0.4), (0.42, 0.58), (0.6, 0.7))[band]) * h
+  if band != 1:
+    span = rng.uniform(0.3, 0.5) * h
   reach = rng.uniform(0.45, 1.1) * r
   corner = rng.uniform(0.5, 0.9) if style == "d" else rng.uniform(0.15, 0.4)
   tilt = rng.uniform(-0.15, 0.15)

@@ -1,38 +1,45 @@
 """A seeded procedural family of vessels as wide as real ones.
 
 `jaxsc.shapes.mugs` stays as it is (committed models depend on it); this
-family widens it. Kinds (`KINDS`, shares measured over seeds 0-1999 of the
-train split): mugs ~62 %, jugs / pitchers with a pulled spout opposite the
-handle ~12 %, and handle-less cups, tumblers and bowls ~26 % together.
-Over the train split:
+family widens it. Kinds (`KINDS`; shares over seeds 0-1999 of the train
+split): mugs 61 %, jugs / pitchers with a pulled spout opposite the handle
+11 %, handle-less cups 10 %, tumblers 9.5 % and bowls 8 % (28 % without a
+handle). The train split (ranges per kind in TRAIN_ASPECT, TRAIN_WALL):
 
-- body: height / diameter 0.7-1.5 (bowls 0.35-0.55; diameter = twice the
-  widest outer radius, lip excluded); wall 2-6.5 % of the diameter;
-  straight, tapered (narrower top), flared, waisted, barrel and bowl
-  profiles; bottom 4-22 % of the height; flat, recessed or foot-ring
-  bases; flat, rounded or lipped rims; six in ten bodies slightly uneven
-  (a smooth seeded radial field of 0.2-1.2 % of the radius).
-- handles (mugs and jugs, always towards +x): "round", "d", "square",
-  "ear" (short, leaning out at the top) closed loops and open "hook"s
-  attached at the top only; span 22-80 % of the height, centre low
-  (32-42 %), middle or high (up to 70 %), stand-off 0.3-1.1 radii,
-  section 10-32 % of the radius, circle, ellipse or rounded square.
-- jugs: a spout pulling 25-50 % of the radius out over the top 15-35 % of
-  the height within 30-55 degrees either side of -x.
-- metric size `size_m` (the max extent in metres; 5-25 cm, per kind).
+- body: height / diameter 0.7-1.5, bowls 0.35-0.55 (diameter: twice the
+  widest outer radius, lip excluded); wall 2-6.5 % of the diameter (19 %
+  "thin-walled", < 3 %); straight, tapered (narrower top), flared,
+  waisted, barrel and bowl profiles; inner floor 4-34 % of the height up;
+  flat, recessed or foot-ring bases; flat, rounded or lipped rims; 62 %
+  slightly uneven (a smooth seeded radial field of 0.2-1.2 % of the
+  radius: ovality, lobes, throwing rings).
+- handles (mugs and jugs, always towards +x): closed "round", "d",
+  "square" and "ear" (short, leaning out at the top) loops, and open
+  "hook"s attached at the top only (10 %); span 24-78 % of the height,
+  centred at 28-70 % of it (20 % low, 20 % high, shorter there), stand-off
+  0.28-1.1 radii, section 10-32 % of the radius, circle, ellipse or
+  rounded square.
+- jugs: a spout pulling the rim 25-50 % of the radius out (and up to 8 %
+  of the height up) over the top 15-35 % of the height, 30-55 degrees
+  either side of -x.
+- metric size `size_m`: the max extent in metres, 5-25 cm (per kind:
+  cups 5-10, mugs 6-15, tumblers 7-17, bowls 10-25, jugs 12-25).
 
-Stress split (`split="stress"`): the same kinds and shares, each object out
-of the train ranges in at least one way (drawn independently): the handle
-style "triangle" (half of the handled objects; the train split never uses
-it), height / diameter in 0.6-0.7 or 1.5-1.8 (bowls 0.28-0.35 or 0.55-0.62)
-for 60 %, wall 1.5-2 % or 6.5-8 % of the diameter for 50 %. `shape_tags`
-names which ("held_out_style", "extreme_aspect", "extreme_wall").
+Stress split (`split="stress"`, its own random stream): the same kinds and
+shares, every object outside the train ranges in at least one way, each
+drawn independently (height / diameter forced where none is drawn): the
+handle style "triangle" (half the handled objects, 36 % of all; the train
+split never draws it), height / diameter 0.6-0.7 or 1.5-1.8 (bowls
+0.28-0.35 or 0.55-0.62; 72 %), wall 1.5-2 % or 6.5-8 % of the diameter
+(49 %). `shape_tags` names which: "held_out_style", "extreme_aspect",
+"extreme_wall".
 
 Shapes are in the canonical frame (unit max extent, CONVENTIONS.md):
 scale a shape by `params["size_m"]` for metres. Each is one watertight
-manifold3d solid with its axis along z and `handle_mesh` the handle alone.
-Cost: ~25 ms per object on one core (make_vessel, seeds 0-199), ~6k to
-20k triangles.
+manifold3d solid with its axis along z and `handle_mesh` the handle alone
+(the same contract as `mugs.build_mug`). Cost (seeds 0-199, one core):
+make_vessel ~30 ms per object (1.25x make_mug), 5k-17k triangles;
+sample_vessel_params alone ~1 ms.
 """
 
 from __future__ import annotations
@@ -320,8 +327,8 @@ def shape_tags(params: VesselParams) -> tuple[str, ...]:
     The kind, "handle_<style>" for handled kinds, and whichever of
     "thin-walled" (wall < 3 % of the diameter), "thick-walled" (> 6 %),
     "squat" (height / diameter < 0.8), "tall" (> 1.4), "open_handle",
-    "low_handle" (both attachments in the lower 60 %), "high_handle" (the
-    lower attachment above 40 %), "spout", "uneven", "held_out_style",
+    "low_handle" / "high_handle" (a closed loop centred below 42 % /
+    above 58 % of the height), "spout", "uneven", "held_out_style",
     "extreme_aspect", "extreme_wall" apply.
   """
   p = params
@@ -339,9 +346,10 @@ def shape_tags(params: VesselParams) -> tuple[str, ...]:
   if p.handle == "hook":
     tags.append("open_handle")
   if p.handle not in ("none", "hook"):
-    if p.top < 0.6 * p.height:
+    centre = 0.5 * (p.top + p.low) / p.height
+    if centre < 0.42:
       tags.append("low_handle")
-    elif p.low > 0.4 * p.height:
+    elif centre > 0.58:
       tags.append("high_handle")
   if p.spout > 0:
     tags.append("spout")
