@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -70,5 +69,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  np.seterr(all="ignore")
   main()

@@ -37,9 +37,10 @@ split never draws it), height / diameter 0.6-0.7 or 1.5-1.8 (bowls
 Shapes are in the canonical frame (unit max extent, CONVENTIONS.md):
 scale a shape by `params["size_m"]` for metres. Each is one watertight
 manifold3d solid with its axis along z and `handle_mesh` the handle alone
-(the same contract as `mugs.build_mug`). Cost (seeds 0-199, one core):
-make_vessel ~30 ms per object (1.25x make_mug), 5k-17k triangles;
-sample_vessel_params alone ~1 ms.
+(the same contract as `mugs.build_mug`). Cost (seeds 0-199, CPU time,
+interleaved with make_mug on a busy 2-core machine): make_vessel 47 ms
+per object (make_mug 26 ms), 5k-17k triangles; sample_vessel_params
+alone ~1 ms. Most of it is manifold3d's booleans on warped solids.
 """
 
 from __future__ import annotations
