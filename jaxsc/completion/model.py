@@ -184,11 +184,19 @@ class Model:
                resolution: int = 128, multires: bool = True,
                frame: str = "input",
                cleanup: preprocess.Cleanup | None = None,
-               seed: int = 0) -> Settings:
+               seed: int = 0,
+               operating_point: str | None = None) -> Settings:
     """Resolves defaults (the model's tuned thresholds) and validates.
 
+    The thresholds come from the model's named operating point
+    (`operating_point`: "safe", the pair tuned to cover hidden handles, is
+    the default where the model stores one; else "iou", the paper's
+    pair of maximum IoU), and `threshold` / `uncertain_threshold` override
+    either (the settings then say "custom").
+
     Raises:
-      InputError: if the model cannot run the method.
+      InputError: if the model cannot run the method, lacks the named
+        operating point, or stores a bad one.
       ValueError: for a bad option value.
     """
     method = method or self.default_method
@@ -199,18 +207,73 @@ class Model:
     reason = description.incompatibility(self.arch, self.num_classes)
     if reason is not None:
       raise InputError(self.path, reason)
-    tau, tau_u = description.thresholds
-    tau = float(self.metadata.get("threshold", tau) if threshold is None
-                else threshold)
-    tau_u = float(self.metadata.get("uncertain_threshold", tau_u)
-                  if uncertain_threshold is None else uncertain_threshold)
+    point, (tau, tau_u) = self._operating_point(operating_point,
+                                                description)
+    if threshold is not None or uncertain_threshold is not None:
+      point = "custom"
+    tau = float(tau if threshold is None else threshold)
+    tau_u = float(tau_u if uncertain_threshold is None
+                  else uncertain_threshold)
     description.check_thresholds(tau, tau_u)
     settings_lib.base_resolution(resolution, multires)
     if frame not in settings_lib.FRAMES:
       raise ValueError(f"frame must be one of {settings_lib.FRAMES}, got "
                        f"{frame!r}")
     return Settings(method, tau, tau_u, int(resolution), bool(multires),
-                    frame, cleanup or preprocess.Cleanup(), int(seed))
+                    frame, cleanup or preprocess.Cleanup(), int(seed),
+                    point)
+
+  def operating_points(self) -> dict[str, tuple[float, float]]:
+    """The model's named `(tau, tau_u)` pairs ("iou", and "safe" where
+    `jaxsc sweep` stored one)."""
+    stored = self.metadata.get("operating_points") or {}
+    if not isinstance(stored, Mapping):
+      raise InputError(self.path.with_suffix(".json"),
+                       "operating_points must be a JSON object")
+    points = {}
+    for name, pair in stored.items():
+      try:
+        points[str(name)] = (float(pair["threshold"]),
+                             float(pair["uncertain_threshold"]))
+      except (KeyError, TypeError, ValueError):
+        raise InputError(self.path.with_suffix(".json"), (
+          f"operating point {name!r} needs numbers threshold and "
+          f"uncertain_threshold, got {pair!r}")) from None
+    return points
+
+  def _operating_point(self, name: str | None, description
+                       ) -> tuple[str, tuple[float, float]]:
+    """`(name, (tau, tau_u))` of a named operating point."""
+    points = self.operating_points()
+    if name is None:
+      name = "safe" if "safe" in points else "iou"
+    if name not in settings_lib.OPERATING_POINTS:
+      raise ValueError(f"operating_point must be one of "
+                       f"{settings_lib.OPERATING_POINTS}, got {name!r}")
+    if name in points:
+      pair = points[name]
+    elif name == "iou":
+      # Models tuned before operating points store the iou pair plainly.
+      tau, tau_u = description.thresholds
+      pair = (self._number("threshold", tau),
+              self._number("uncertain_threshold", tau_u))
+    else:
+      raise InputError(self.path, f"the model has no {name!r} operating "
+                       f"point (tune one: jaxsc sweep --write_model)")
+    try:
+      description.check_thresholds(*pair)
+    except ValueError as err:
+      raise InputError(self.path.with_suffix(".json"),
+                       f"operating point {name!r}: {err}") from None
+    return name, pair
+
+  def _number(self, key: str, default: float) -> float:
+    """A number of the sidecar, with a one-line error naming the file."""
+    value = self.metadata.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+      raise InputError(self.path.with_suffix(".json"),
+                       f"{key} must be a number, got {value!r}")
+    return float(value)
 
   def fields(self, settings: Settings) -> methods.RegionFields:
     """The jitted fields of a method, built once per thresholds."""
@@ -372,6 +435,7 @@ class Model:
       camera_to_gravity=view.capture.camera_to_gravity,
       method=settings.method, threshold=settings.threshold,
       uncertain_threshold=settings.uncertain_threshold,
+      operating_point=settings.operating_point,
       model=self.describe(), frame=view.frame,
       frame_source=view.capture.frame_source, units=view.capture.units,
       counts=view.counts, timings=timings, warnings=list(view.warnings))

@@ -58,6 +58,8 @@ class CompletionResult:
     method: the completion method.
     threshold: tau, as a probability.
     uncertain_threshold: tau_u, as a probability.
+    operating_point: which of the model's pairs gave them ("safe", "iou")
+      or "custom".
     model: `{"id", "path", "arch", "num_classes", ...}`.
     frame: "camera", "world" or "gravity-aligned": the output frame.
     frame_source: how the camera's orientation was known.
@@ -90,6 +92,7 @@ class CompletionResult:
   counts: dict = dataclasses.field(default_factory=dict)
   timings: dict = dataclasses.field(default_factory=dict)
   warnings: list = dataclasses.field(default_factory=list)
+  operating_point: str = "iou"
 
   @property
   def name(self) -> str:
@@ -121,7 +124,8 @@ class CompletionResult:
       "model": self.model,
       "method": self.method,
       "thresholds": {"threshold": self.threshold,
-                     "uncertain_threshold": self.uncertain_threshold},
+                     "uncertain_threshold": self.uncertain_threshold,
+                     "operating_point": self.operating_point},
       "resolution": self.resolution,
       "frame": {"output": self.frame, "orientation_from": self.frame_source,
                 "units": self.units},

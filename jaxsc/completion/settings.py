@@ -14,6 +14,10 @@ import numpy as np
 from jaxsc.completion import preprocess
 
 FRAMES = ("input", "world")
+# Named threshold pairs a model may store (`jaxsc sweep --write_model`):
+# "safe" covers hidden handles at the least uncertain volume, "iou" is the
+# paper's pair of maximum IoU.
+OPERATING_POINTS = ("safe", "iou")
 # One chunk size for every grid call, so each field compiles once.
 CHUNK_SIZE = 16384
 BASE_RESOLUTION = 32
@@ -44,6 +48,8 @@ class Settings:
     cleanup: the `preprocess.Cleanup` steps; its crop box is in the
       output frame and units, its other lengths in metres.
     seed: seeds resampling, RANSAC and the stochastic passes.
+    operating_point: where the thresholds came from: "safe", "iou" or
+      "custom" (given explicitly).
   """
 
   method: str
@@ -54,6 +60,7 @@ class Settings:
   frame: str = "input"
   cleanup: preprocess.Cleanup = preprocess.Cleanup()
   seed: int = 0
+  operating_point: str = "iou"
 
   def min_uncertain_faces(self) -> int:
     """Components of a filtered uncertain mesh smaller than this drop."""

@@ -8,6 +8,8 @@
   cpu_binary      a tri-plane ConvONet sized for a 2-core CPU
   cpu_trinary     the same with the three-class head
   cpu_fast        the recipe of the committed default models
+  cpu_vessels     the vessel family's ablation candidates (planes32,
+                  planes64, grid32)
   tiny            a minute on a CPU, on analytic shapes (tests)
 
 A config module's `get_config(arg=None)` returns the ConfigDict; configs

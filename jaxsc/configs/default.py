@@ -75,6 +75,11 @@ def get_config(arg=None):
   config.train.learning_rate = 1e-4
   config.train.lr_reference_batch = 32
   config.train.scale_lr = True
+  # "constant" (the paper's) or "cosine": linear warm-up over
+  # `warmup_steps`, then a cosine decay to 2 % of the rate at `num_steps`,
+  # which makes short CPU runs go further.
+  config.train.schedule = "constant"
+  config.train.warmup_steps = 0
   config.train.weight_decay = 0.01
   config.train.b1 = 0.9
   config.train.b2 = 0.999

@@ -12,6 +12,8 @@ A shard holds, for object o with m query points and V views:
   queries (m, 3) f32       canonical query points (`queries.py`)
   kinds (m,) u8            `QueryKind` of each
   occupancy (ceil(m/8),)   bit-packed occupancy (np.packbits)
+  handle (ceil(m/8),)      bit-packed: inside the handle part (objects with
+                           a known handle only)
   views/world_to_camera, views/object_to_world, views/camera_to_gravity
                            (V, 4, 4) f64 transforms of each view
   views/intrinsics (V, 6)  fx, fy, cx, cy, width, height
@@ -69,8 +71,14 @@ class DatasetConfig:
     num_objects: objects (procedural mugs, or the first mesh files).
     views_per_object: rendered views of each object.
     seed: root seed; every object and view derives its own from it.
-    mesh_dir: directory of mesh files, or None for procedural mugs.
+    mesh_dir: directory of mesh files, or None for a procedural family.
     up: the mesh files' up axis ("x", "y" or "z").
+    family: the procedural family without `mesh_dir`: "mugs"
+      (`shapes.mugs`, the committed models' data) or "vessels"
+      (`shapes.vessels`: mugs, jugs, cups, tumblers, bowls, each viewed at
+      its own metric size).
+    family_split: "vessels" only: "train" ranges or the "stress" split
+      drawn from outside them.
     require_handle: procedural only: skip mugs drawn without a handle (the
       paper keeps the 201 ShapeNet mugs that have one).
     view_split: train/val/test fractions of each object's views (novel
@@ -92,6 +100,8 @@ class DatasetConfig:
   seed: int = 0
   mesh_dir: str | None = None
   up: str = "z"
+  family: str = "mugs"
+  family_split: str = "train"
   require_handle: bool = True
   view_split: tuple[float, float, float] = (0.8, 0.1, 0.1)
   instance_split: tuple[float, float, float] = (0.7, 0.1, 0.2)
@@ -114,6 +124,12 @@ class DatasetConfig:
           sum(fractions) - 1) > 1e-6:
         raise ValueError(f"DatasetConfig.{name} must be three fractions "
                          f"summing to 1, got {fractions}")
+    if self.family not in ("mugs", "vessels"):
+      raise ValueError(f"DatasetConfig.family must be 'mugs' or 'vessels', "
+                       f"got {self.family!r}")
+    if self.family_split not in ("train", "stress"):
+      raise ValueError(f"DatasetConfig.family_split must be 'train' or "
+                       f"'stress', got {self.family_split!r}")
     if not 0.0 <= self.hidden_fraction <= 1.0:
       raise ValueError(f"DatasetConfig.hidden_fraction must lie in [0, 1], "
                        f"got {self.hidden_fraction}")
@@ -251,12 +267,15 @@ class ObjectRecord:
     kinds: `(m,)` uint8 `QueryKind`.
     occupancy: `(m,)` bool.
     meta: the shard header (name, shape parameters, source, axis).
+    handle: `(m,)` bool, queries inside the object's handle part, or None
+      where the object has no known handle (mesh files, older datasets).
   """
 
   queries: np.ndarray
   kinds: np.ndarray
   occupancy: np.ndarray
   meta: dict
+  handle: np.ndarray | None = None
 
 
 class Dataset:
@@ -375,8 +394,11 @@ class Dataset:
     queries = reader["queries"]
     occupancy = np.unpackbits(reader["occupancy"],
                               count=len(queries)).astype(bool)
+    handle = (np.unpackbits(reader["handle"], count=len(queries)).astype(bool)
+              if "handle" in reader.names else None)
     record = ObjectRecord(queries=queries, kinds=reader["kinds"],
-                          occupancy=occupancy, meta=reader.meta)
+                          occupancy=occupancy, meta=reader.meta,
+                          handle=handle)
     self._objects[obj] = record
     if len(self._objects) > self._max_open:
       self._objects.popitem(last=False)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import dataclasses
 import fcntl
 import glob
 import multiprocessing
@@ -72,8 +73,13 @@ def build_object(config: DatasetConfig, index: int,
   labeller = uncertain.RegionLabeller(
     shape, points, kinds == queries.QueryKind.UNIFORM, oracle, renderer,
     config.uncertain)
+  inside = oracle.contains(points)
   arrays = {"queries": points, "kinds": kinds,
-            "occupancy": np.packbits(oracle.contains(points))}
+            "occupancy": np.packbits(inside)}
+  if shape.handle_mesh is not None:
+    # Exact handle-coverage metrics need the handle's share of the solid.
+    arrays["handle"] = np.packbits(
+      inside & OccupancyOracle(shape.handle_mesh).contains(points))
   rendered = [random_view(config, shape, np.random.default_rng(s), renderer)
               for s in view_seeds]
   regions = [labeller.region(v) for v in rendered]
@@ -94,8 +100,13 @@ def random_view(config: DatasetConfig, shape, rng: np.random.Generator,
   """One view drawn from the config's mix of uniform and handle-hidden
   view distributions (`DatasetConfig.hidden_fraction`)."""
   hidden = rng.random() < config.hidden_fraction
-  return views.synthesize_view(
-    shape, rng, config.hidden_view if hidden else config.view, renderer)
+  view_config = config.hidden_view if hidden else config.view
+  size = shape.params.get("size_m")
+  if size is not None:
+    # A family with metric sizes (vessels) is seen at its own size, +-10 %.
+    view_config = dataclasses.replace(
+      view_config, size=(0.9 * float(size), 1.1 * float(size)))
+  return views.synthesize_view(shape, rng, view_config, renderer)
 
 
 def _view_arrays(rendered: list, regions: list) -> dict[str, np.ndarray]:
@@ -320,7 +331,8 @@ def _write_locked(root: str, config: DatasetConfig, workers: int,
   """`write_dataset`'s work, with `root`'s lock held."""
   sources = objects.object_sources(config.num_objects, config.seed,
                                    config.mesh_dir, config.up,
-                                   config.require_handle)
+                                   config.require_handle, config.family,
+                                   config.family_split)
   manifest = _start_manifest(root, config, sources)
   if manifest.get("complete"):
     return manifest

@@ -1,7 +1,8 @@
 """Which objects a dataset holds, and how to rebuild each one's shape.
 
 An object's *source* is a small JSON dict: `{"kind": "procedural_mug",
-"seed": s}` or `{"kind": "mesh_file", "path": p, "up": a, "sha256": h}`.
+"seed": s}`, `{"kind": "procedural_vessel", "seed": s, "split": "train"}`
+or `{"kind": "mesh_file", "path": p, "up": a, "sha256": h}`.
 Sources are fixed before any shard is written, stored in the shard headers
 and the manifest, and are all an evaluator needs to rebuild the ground-truth
 mesh. A path alone does not identify a mesh (files get edited or replaced
@@ -16,7 +17,7 @@ import pathlib
 import numpy as np
 
 from jaxsc.data.shard import DatasetError, file_sha256
-from jaxsc.shapes import meshes, mugs
+from jaxsc.shapes import meshes, mugs, vessels
 from jaxsc.shapes.shape import Shape
 
 # Mixed into every procedural seed so dataset seeds and mug seeds differ.
@@ -61,7 +62,8 @@ def mesh_files(directory: str) -> list[str]:
 
 
 def object_sources(num_objects: int, seed: int, mesh_dir: str | None,
-                   up: str, require_handle: bool) -> list[dict]:
+                   up: str, require_handle: bool, family: str = "mugs",
+                   family_split: str = "train") -> list[dict]:
   """The sources of a dataset's objects.
 
   Args:
@@ -70,12 +72,19 @@ def object_sources(num_objects: int, seed: int, mesh_dir: str | None,
     seed: the dataset seed.
     mesh_dir: directory of mesh files, or None for procedural mugs.
     up: the mesh files' up axis.
-    require_handle: procedural only, see `procedural_seed`.
+    require_handle: procedural mugs only, see `procedural_seed` (the
+      vessel family keeps its handle-less kinds).
+    family: "mugs" or "vessels" (procedural only).
+    family_split: the vessels' "train" or "stress" split.
 
   Returns:
     One source dict per object; a mesh file's holds the SHA-256 of its
     bytes now.
   """
+  if mesh_dir is None and family == "vessels":
+    return [{"kind": "procedural_vessel", "split": family_split,
+             "seed": procedural_seed(seed, i, False)}
+            for i in range(num_objects)]
   if mesh_dir is None:
     return [{"kind": "procedural_mug",
              "seed": procedural_seed(seed, i, require_handle)}
@@ -93,6 +102,9 @@ def describe(source: dict | None) -> str:
     return f"mesh file {source.get('path')}"
   if source.get("kind") == "procedural_mug":
     return f"procedural mug seed {source.get('seed')}"
+  if source.get("kind") == "procedural_vessel":
+    return (f"procedural vessel seed {source.get('seed')} "
+            f"({source.get('split')})")
   return f"source {source}"
 
 
@@ -108,6 +120,9 @@ def make_shape(source: dict) -> Shape:
   kind = source.get("kind")
   if kind == "procedural_mug":
     return mugs.make_mug(int(source["seed"]))
+  if kind == "procedural_vessel":
+    return vessels.make_vessel(int(source["seed"]),
+                               str(source.get("split", "train")))
   if kind == "mesh_file":
     path, expected = source["path"], source.get("sha256")
     # A missing file stays load_mesh's MeshError (a refused object).

@@ -110,7 +110,8 @@ class ViewSource:
             "camera_to_gravity": view.camera_to_gravity,
             "object_to_gravity": view.object_to_gravity,
             "queries": obj.queries, "kinds": obj.kinds,
-            "occupancy": obj.occupancy, "uncertain": view.uncertain}
+            "occupancy": obj.occupancy, "uncertain": view.uncertain,
+            "handle": obj.handle, "status": view.status}
 
 
 class AugmentCloud(grain.transforms.RandomMap):
@@ -284,14 +285,19 @@ class EvaluationQueries(grain.transforms.Map):
     inside = np.flatnonzero(queries_lib.cube_mask(points, self.padding))
     inside = inside[:self.num_queries]
     index = index[inside]
+    handle = element["handle"]
     out = {"queries": points[inside].astype(np.float32),
            "labels": labels_at(element, index, self.trinary),
            "occupancy": element["occupancy"][index],
+           "handle": (np.zeros(len(index), bool) if handle is None
+                      else handle[index]),
            "query_index": index}
     if self.num_queries is not None:
       out = _pad_queries(out, self.num_queries)
     return {**out, "points": element["cloud"], "mask": element["mask"],
             "view": element["index"], "object": element["object"],
+            "status": element["status"],
+            "has_handle": element["handle"] is not None,
             "object_to_gravity": element["object_to_gravity"],
             "center": element["center"], "scale": element["scale"]}
 
@@ -300,7 +306,7 @@ def _pad_queries(fields: dict, size: int) -> dict:
   """Pads query fields to `size` rows: label and query_index -1."""
   missing = size - len(fields["labels"])
   fill = {"queries": 0.0, "labels": -1, "occupancy": False,
-          "query_index": -1}
+          "handle": False, "query_index": -1}
   return {k: np.concatenate([v, np.full((missing,) + v.shape[1:], fill[k],
                                         v.dtype)])
           for k, v in fields.items()}
@@ -328,7 +334,10 @@ def evaluation_dataset(root: str, protocol: str = "novel_view",
   Returns:
     A grain `MapDataset` of dicts: points `(n, 3)`, mask `(n,)`, queries
     `(q, 3)` (net frame), labels `(q,)` int32, occupancy `(q,)` bool,
-    query_index `(q,)` (into the object's queries), view, object,
+    handle `(q,)` bool (in the true handle part; all False, and has_handle
+    False, where the object has no known handle), query_index `(q,)` (into
+    the object's queries), view, object, status (`VIEW_STATUS`: "ok" for a
+    view with a region, i.e. a hidden handle; "handle_visible"),
     object_to_gravity `(4, 4)`, center `(3,)`, scale: to rebuild the ground
     truth, map the object's mesh (`objects.make_shape` of its manifest
     source) by object_to_gravity, then `frames.to_net(., center, scale)`.

@@ -192,6 +192,47 @@ def view_metrics(labels, pred_occupied, pred_uncertain
   return out
 
 
+def handle_coverage(labels, handle, pred_occupied, pred_uncertain
+                    ) -> dict[str, np.ndarray]:
+  """How much of the true handle the prediction covers, and at what cost.
+
+  What a grasp planner that avoids mesh and uncertain region needs: the
+  handle's share inside either. Query points are uniform (within the
+  inner cube that holds objects and regions), so point counts stand for
+  volumes.
+
+  Args:
+    labels: `(..., m)` ground truth, 0 free, 1 occupied, 2 uncertain.
+    handle: `(..., m)` bool, the query lies in the true handle part of the
+      solid.
+    pred_occupied: `(..., m)` predicted occupied region.
+    pred_uncertain: `(..., m)` predicted uncertain region.
+
+  Returns:
+    `"handle/recall"` (fraction of handle points in occupied or
+    uncertain), its parts `"handle/recall_mesh"` (in occupied) and
+    `"handle/recall_uncertain"` (in uncertain only), `"handle/volume_ratio"`
+    (predicted uncertain points / handle points) and
+    `"handle/body_ratio"` (predicted uncertain points / occupied points of
+    the true solid, defined for handle-less objects too); NaN where the
+    view has no handle point.
+  """
+  handle = np.asarray(handle, bool)
+  occupied = np.asarray(pred_occupied, bool)
+  uncertain = np.asarray(pred_uncertain, bool) & ~occupied
+  _check_masks(labels, handle=handle, pred_occupied=occupied,
+               pred_uncertain=uncertain)
+  size = handle.sum(-1)
+  in_mesh = (handle & occupied).sum(-1)
+  in_region = (handle & uncertain).sum(-1)
+  solid = np.asarray(labels) == OCCUPIED
+  return {"handle/recall": _ratio(in_mesh + in_region, size),
+          "handle/recall_mesh": _ratio(in_mesh, size),
+          "handle/recall_uncertain": _ratio(in_region, size),
+          "handle/volume_ratio": _ratio(uncertain.sum(-1), size),
+          "handle/body_ratio": _ratio(uncertain.sum(-1), solid.sum(-1))}
+
+
 def sample_surface(vertices, faces, num_points: int,
                    rng: np.random.Generator) -> np.ndarray:
   """Points uniform on a triangle mesh's surface (area-weighted).

@@ -44,6 +44,8 @@ class PointOutputs:
     reference: `(v, 1)` per-view mean of the rule's statistic.
     counts: `(v,)` each view's real points; the rest is padding.
     gradient_of: "logit" or "prob" (gradient method), else None.
+    handle: `(v, m)` bool, queries in the true handle part, or None.
+    hidden: `(v,)` bool, views whose handle is hidden from the camera.
   """
 
   method: str
@@ -53,6 +55,17 @@ class PointOutputs:
   reference: np.ndarray
   counts: np.ndarray
   gradient_of: str | None = None
+  handle: np.ndarray | None = None
+  hidden: np.ndarray | None = None
+
+  def views(self, keep: np.ndarray) -> PointOutputs:
+    """The outputs of the views `keep` (`(v,)` bool) only."""
+    return dataclasses.replace(
+      self, labels=self.labels[keep], first=self.first[keep],
+      second=self.second[keep], reference=self.reference[keep],
+      counts=self.counts[keep],
+      handle=None if self.handle is None else self.handle[keep],
+      hidden=None if self.hidden is None else self.hidden[keep])
 
   def scores(self) -> np.ndarray:
     """`(v, m)` the probability the occupancy threshold compares with."""
@@ -118,7 +131,9 @@ def collect_outputs(model: completion.Model, root: str, *,
     for i, element in enumerate(batch.elements):
       count = int(batch.counts[i])
       collected.append((element["labels"], first[i, :count],
-                        second[i, :count], encoded.reference[i]))
+                        second[i, :count], encoded.reference[i],
+                        element["handle"][:count],
+                        views.handle_view(element) == "hidden"))
     if progress is not None:
       progress(len(batch.elements))
   width = max(len(v[0]) for v in collected)
@@ -132,7 +147,8 @@ def collect_outputs(model: completion.Model, root: str, *,
     stack(1, description.pad_score, np.float32), stack(2, 0.0, np.float32),
     np.stack([np.asarray(v[3], np.float32) for v in collected]),
     np.array([len(v[0]) for v in collected]),
-    gradient_of if len(description.variants) > 1 else None)
+    gradient_of if len(description.variants) > 1 else None,
+    stack(4, False, bool), np.array([v[5] for v in collected]))
 
 
 def sweep_outputs(outputs: PointOutputs, taus: Sequence[float] | None = None,
@@ -162,6 +178,85 @@ def sweep_outputs(outputs: PointOutputs, taus: Sequence[float] | None = None,
     ordered=description.ordered)
 
 
+@dataclasses.dataclass(frozen=True)
+class SafePoint:
+  """The `safe` operating point: the handle covered at the least cost.
+
+  Attributes:
+    threshold: tau.
+    uncertain_threshold: tau_u.
+    handle_recall: mean over hidden-handle views of the handle's share in
+      the predicted occupied or uncertain region, at this pair.
+    volume_ratio: mean over those views of the predicted uncertain volume
+      over the handle's volume.
+    target: the recall asked for.
+    met: whether `handle_recall >= target` (else this is the pair of the
+      highest recall).
+    num_views: hidden-handle views it was tuned on.
+  """
+
+  threshold: float
+  uncertain_threshold: float
+  handle_recall: float
+  volume_ratio: float
+  target: float
+  met: bool
+  num_views: int
+
+  def to_json(self) -> dict:
+    """The point as stored in a model's sidecar."""
+    return {k: (report.finite_or_none(v) if isinstance(v, float) else v)
+            for k, v in dataclasses.asdict(self).items()}
+
+
+def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
+               taus_u: Sequence[float] | None = None,
+               target: float = 0.95) -> SafePoint | None:
+  """The pair of least uncertain volume that covers hidden handles.
+
+  Over the sweep's grid (ordered pairs only where the rule needs them),
+  the pair whose mean hidden-handle recall (`metrics.handle_coverage`) is
+  at least `target` with the smallest mean uncertain volume ratio; if no
+  pair reaches it, the pair of highest recall (`met` False).
+
+  Args:
+    outputs: from `collect_outputs`.
+    taus: occupancy thresholds, default `methods.TAUS`.
+    taus_u: uncertainty thresholds, default the method's `taus_u`.
+    target: the hidden-handle recall to reach.
+
+  Returns:
+    The `SafePoint`, or None where no view has a hidden handle.
+  """
+  if outputs.handle is None or not outputs.hidden.any():
+    return None
+  hidden = outputs.views(outputs.hidden & outputs.handle.any(axis=1))
+  if not len(hidden.labels):
+    return None
+  description = methods.get(outputs.method)
+  taus = methods.TAUS if taus is None else tuple(taus)
+  taus_u = description.taus_u if taus_u is None else tuple(taus_u)
+  scores = hidden.scores()
+  best = None
+  for tau in taus:
+    occupied = scores >= tau
+    for tau_u in taus_u:
+      if description.ordered and not tau_u < tau:
+        continue
+      uncertain = hidden.uncertain(tau, tau_u) & ~occupied
+      cover = metrics.handle_coverage(hidden.labels, hidden.handle,
+                                      occupied, uncertain)
+      recall = float(np.nanmean(cover["handle/recall"]))
+      volume = float(np.nanmean(cover["handle/volume_ratio"]))
+      # Met pairs rank by volume; unmet ones by recall, after every met.
+      key = (recall >= target, -volume if recall >= target else recall)
+      if best is None or key > best[0]:
+        best = (key, SafePoint(float(tau), float(tau_u), recall, volume,
+                               float(target), recall >= target,
+                               len(hidden.labels)))
+  return None if best is None else best[1]
+
+
 def best_uncertain_iou(sweep: thresholds.ThresholdSweep) -> float:
   """The uncertain IoU of a sweep's best pair (NaN if undefined)."""
   row = sweep.uncertain_iou[int(np.argmin(np.abs(sweep.taus
@@ -181,6 +276,7 @@ class SweepResult:
     sweeps: every variant's sweep by `gradient_of` (`{None: sweep}` for
       the other methods).
     num_views: views swept.
+    safe: the chosen variant's `SafePoint`, or None (no hidden handle).
   """
 
   method: str
@@ -188,6 +284,7 @@ class SweepResult:
   gradient_of: str | None
   sweeps: dict
   num_views: int
+  safe: SafePoint | None = None
 
   @property
   def best(self) -> tuple[float, float]:
@@ -209,7 +306,7 @@ def sweep_split(model: completion.Model, root: str, *,
                 method: str | None = None,
                 taus: Sequence[float] | None = None,
                 taus_u: Sequence[float] | None = None,
-                **kwargs) -> SweepResult:
+                target: float = 0.95, **kwargs) -> SweepResult:
   """Tunes a method's thresholds on a split, as the paper's Fig. "hyper".
 
   For the gradient method both the gradient of the logit (official code)
@@ -223,6 +320,7 @@ def sweep_split(model: completion.Model, root: str, *,
     method: default the model's own.
     taus: see `sweep_outputs`.
     taus_u: see `sweep_outputs`.
+    target: the hidden-handle recall of the `safe` point.
     **kwargs: `collect_outputs` keyword arguments (protocol, split,
       max_views, max_queries, batch_size, augment, seed, progress).
 
@@ -231,16 +329,18 @@ def sweep_split(model: completion.Model, root: str, *,
   """
   method = method or model.default_method
   variants = methods.get(method).variants
-  sweeps, num_views = {}, 0
+  sweeps, safe, num_views = {}, {}, 0
   for gradient_of in variants:
     outputs = collect_outputs(model, root, method=method,
                               gradient_of=gradient_of, **kwargs)
     sweeps[gradient_of] = sweep_outputs(outputs, taus, taus_u)
+    safe[gradient_of] = safe_point(outputs, taus, taus_u, target)
     num_views = len(outputs.labels)
   # max() keeps the first of equals: the logit, the official choice.
   chosen = max(variants, key=lambda v: _or_minus_inf(
     best_uncertain_iou(sweeps[v])))
-  return SweepResult(method, sweeps[chosen], chosen, sweeps, num_views)
+  return SweepResult(method, sweeps[chosen], chosen, sweeps, num_views,
+                     safe[chosen])
 
 
 def _or_minus_inf(value: float) -> float:
@@ -249,9 +349,12 @@ def _or_minus_inf(value: float) -> float:
 
 def store_thresholds(model: completion.Model, result: SweepResult,
                      tuned_on: Mapping | None = None) -> pathlib.Path:
-  """Writes the best pair into the model's sidecar `<model>.json`.
+  """Writes the tuned pairs into the model's sidecar `<model>.json`.
 
-  Other keys are kept (and `num_points`, which a training run's
+  `threshold` / `uncertain_threshold` are the `iou` pair (the paper's);
+  `operating_points` holds both named pairs, `iou` and `safe` (when the
+  split had hidden handles), which `Model.settings(operating_point=...)`
+  reads. Other keys are kept (and `num_points`, which a training run's
   `config.json` may have supplied, is written out, since a sidecar
   replaces that fallback). A tau_u that no view defined is left as it was.
 
@@ -272,6 +375,11 @@ def store_thresholds(model: completion.Model, result: SweepResult,
     data["uncertain_threshold"] = float(tau_u)
   if result.gradient_of is not None:
     data["gradient_of"] = result.gradient_of
+  points = {"iou": {"threshold": float(tau),
+                    "uncertain_threshold": data.get("uncertain_threshold")}}
+  if result.safe is not None:
+    points["safe"] = result.safe.to_json()
+  data["operating_points"] = points
   data["tuned_on"] = dict(tuned_on or {}, method=result.method,
                           views=result.num_views,
                           occupied_iou=report.finite_or_none(

@@ -199,7 +199,8 @@ def _truncate(element: dict, max_queries: int | None) -> dict:
   if max_queries is None:
     return element
   return {**element, "queries": element["queries"][:max_queries],
-          "labels": element["labels"][:max_queries]}
+          "labels": element["labels"][:max_queries],
+          "handle": element["handle"][:max_queries]}
 
 
 def query_outputs(model: completion.Model, fields: methods.RegionFields, state,
@@ -253,8 +254,10 @@ def evaluate_views(model: completion.Model, root: str, *,
     progress: called with the number of views done after each batch.
 
   Returns:
-    One dict per view: `view`, `object`, `num_queries`, `num_uncertain`
-    (ground-truth uncertain points), the `metrics.view_metrics` keys,
+    One dict per view: `view`, `object`, `kind` and `tags` of its shape,
+    `handle_view` ("hidden", "visible", "none"), `num_queries`,
+    `num_uncertain` (ground-truth uncertain points), the
+    `metrics.view_metrics` and `metrics.handle_coverage` keys,
     `occupied/chamfer_l1`, `occupied/faces`, `uncertain/faces` (NaN
     without `chamfer`) and `seconds`, plus the model id, method and
     thresholds.
@@ -264,6 +267,7 @@ def evaluate_views(model: completion.Model, root: str, *,
                             resolution=resolution, multires=multires,
                             seed=seed)
   truth = GroundTruth(root) if chamfer else None
+  dataset = dataset_lib.Dataset(root)
   config = pipeline_config(model, augment=augment, seed=seed)
   rows = []
   for batch in view_batches(root, protocol, split, config,
@@ -282,9 +286,10 @@ def evaluate_views(model: completion.Model, root: str, *,
     for i, element in enumerate(batch.elements):
       clock = time.perf_counter()
       count = int(batch.counts[i])
+      params = dataset.object(int(element["object"])).meta.get("params")
       row = _point_row(model, settings, element,
                        regions.occupied[i, :count],
-                       regions.uncertain[i, :count])
+                       regions.uncertain[i, :count], params or {})
       row.update(_mesh_row(model, settings, grids, i, element, truth,
                            chamfer_samples))
       row["seconds"] = seconds + time.perf_counter() - clock
@@ -307,13 +312,36 @@ def mean_view_metrics(rows: Sequence[Mapping]) -> dict[str, float]:
                                for row in rows])
 
 
-def _point_row(model, settings, element, occupied, uncertain) -> dict:
+def handle_view(element: Mapping) -> str:
+  """"hidden", "visible" or "none": the view's handle, for reports."""
+  if not element.get("has_handle", False):
+    return "none"
+  return "visible" if element["status"] == "handle_visible" else "hidden"
+
+
+def shape_kind(params: Mapping) -> tuple[str, str]:
+  """`(kind, tags)` of an object's shape parameters, for reports.
+
+  Procedural vessels say their kind and tags (thin-walled, squat, ...);
+  procedural mugs are "mug"; mesh files "mesh".
+  """
+  if "kind" in params:
+    return str(params["kind"]), ";".join(params.get("tags", ()))
+  return ("mug" if "handle" in params else "mesh"), ""
+
+
+def _point_row(model, settings, element, occupied, uncertain,
+               params) -> dict:
   labels = element["labels"]
   values = metrics.view_metrics(labels, occupied, uncertain)
+  values.update(metrics.handle_coverage(labels, element["handle"],
+                                        occupied, uncertain))
+  kind, tags = shape_kind(params)
   return {"model": model.id, "method": settings.method,
           "threshold": settings.threshold,
           "uncertain_threshold": settings.uncertain_threshold,
           "view": int(element["view"]), "object": int(element["object"]),
+          "kind": kind, "tags": tags, "handle_view": handle_view(element),
           "num_queries": len(labels),
           "num_uncertain": int(np.sum(labels == metrics.UNCERTAIN)),
           **{k: float(v) for k, v in values.items()}}

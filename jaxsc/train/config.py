@@ -56,6 +56,26 @@ def _load_module(path: str):
   return module
 
 
+def build_config(path: str) -> ml_collections.ConfigDict:
+  """Builds and locks a config, before overrides and checks (`jaxsc train`
+  types its `--config.*` overrides by it).
+
+  Args:
+    path: as `load_config`'s.
+
+  Raises:
+    ConfigError: no such config, or `get_config` refused its argument.
+  """
+  file, _, arg = path.partition(":")
+  module = _load_module(file)
+  try:
+    config = module.get_config(arg or None)
+  except ValueError as e:  # e.g. default.parse_arg: an unknown argument
+    raise ConfigError(f"config {path!r}: {e}") from e
+  config.lock()
+  return config
+
+
 def load_config(path: str, overrides: Mapping[str, Any] | None = None
                 ) -> ml_collections.ConfigDict:
   """Builds, locks, overrides and validates a config.
@@ -72,9 +92,7 @@ def load_config(path: str, overrides: Mapping[str, Any] | None = None
   Raises:
     ConfigError: on any problem, naming the key.
   """
-  file, _, arg = path.partition(":")
-  config = _load_module(file).get_config(arg or None)
-  config.lock()
+  config = build_config(path)
   try:
     config.update_from_flattened_dict(dict(overrides or {}))
   except (KeyError, TypeError) as e:
@@ -150,6 +168,11 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
            f"{t.batch_size} must be divisible by config.train.microbatches "
            f"{t.microbatches}")
   _require(t.learning_rate > 0, "config.train.learning_rate must be > 0")
+  _require(t.schedule in ("constant", "cosine"),
+           f"config.train.schedule must be 'constant' or 'cosine', got "
+           f"{t.schedule!r}")
+  _require(0 <= t.warmup_steps < max(t.num_steps, 1),
+           "config.train.warmup_steps must lie in [0, num_steps)")
   _require(t.weight_decay >= 0, "config.train.weight_decay must be >= 0")
   _require(0 <= t.b1 < 1 and 0 <= t.b2 < 1, "config.train.b1/b2 in [0, 1)")
   for name in ("every", "num_views", "early_stopping_patience"):

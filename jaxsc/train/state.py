@@ -44,6 +44,27 @@ def learning_rate(train_config) -> float:
   return rate
 
 
+def schedule(train_config) -> float | optax.Schedule:
+  """The rate over steps: constant (the paper's), or warm-up and cosine.
+
+  Args:
+    train_config: `config.train` (schedule, warmup_steps, num_steps and the
+      `learning_rate` fields).
+
+  Returns:
+    A float, or an optax schedule of the step.
+  """
+  peak = learning_rate(train_config)
+  if train_config.schedule == "constant":
+    return peak
+  return optax.warmup_cosine_decay_schedule(
+    init_value=0.0, peak_value=peak,
+    warmup_steps=int(train_config.warmup_steps),
+    decay_steps=max(int(train_config.num_steps),
+                    int(train_config.warmup_steps) + 1),
+    end_value=0.02 * peak)
+
+
 def decay_mask(params: nnx.State) -> nnx.State:
   """True for weights of >= 2 dimensions: biases and norms get no decay."""
   return jax.tree.map(lambda p: p.ndim >= 2, params)
@@ -57,9 +78,10 @@ def make_optimizer(train_config) -> optax.GradientTransformation:
       scale_lr, batch_size, weight_decay, b1, b2, eps).
 
   Returns:
-    The optax transformation; no schedule and no clipping, as the paper's.
+    The optax transformation; no clipping, as the paper's, and the rate of
+    `schedule`.
   """
-  return optax.adamw(learning_rate(train_config), b1=train_config.b1,
+  return optax.adamw(schedule(train_config), b1=train_config.b1,
                      b2=train_config.b2, eps=train_config.eps,
                      weight_decay=train_config.weight_decay, mask=decay_mask)
 

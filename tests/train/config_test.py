@@ -13,6 +13,7 @@ from jaxsc.train import config as config_lib
 _CONFIGS = config_lib.CONFIG_DIR
 _TINY = os.path.join(_CONFIGS, "tiny.py")
 _ALL = ("binary_grid32", "trinary_grid32", "cpu_binary", "cpu_trinary",
+        "cpu_fast", "cpu_vessels",
         "dropout", "vae", "realnvp", "tiny")
 
 

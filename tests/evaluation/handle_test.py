@@ -1,0 +1,119 @@
+"""Handle coverage: the metric, the safe operating point, stored handles."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jaxsc.data import dataset, generation, queries
+from jaxsc.evaluation import metrics, sweeps
+from jaxsc.shapes import vessels
+from jaxsc.shapes.occupancy import OccupancyOracle
+
+
+def _scene(m=400, seed=0):
+  """Labels with a handle block, as the dataset stores them."""
+  rng = np.random.default_rng(seed)
+  labels = np.zeros(m, np.uint8)
+  labels[:200] = 1                      # body and handle: occupied
+  handle = np.zeros(m, bool)
+  handle[150:200] = True                # 50 handle points inside the solid
+  rng.shuffle(order := np.arange(m))
+  return labels[order], handle[order]
+
+
+def test_handle_recall_of_truth_body_and_a_known_region():
+  labels, handle = _scene()
+  truth = metrics.handle_coverage(labels, handle, labels == 1,
+                                  np.zeros_like(handle))
+  assert truth["handle/recall"] == 1.0 and truth["handle/recall_mesh"] == 1.0
+  body = (labels == 1) & ~handle
+  none = metrics.handle_coverage(labels, handle, body, np.zeros_like(handle))
+  assert none["handle/recall"] == 0.0
+  # The handle predicted uncertain, plus 50 free points: ratio 100 / 50.
+  free = np.flatnonzero(labels == 0)[:50]
+  region = handle.copy()
+  region[free] = True
+  got = metrics.handle_coverage(labels, handle, body, region)
+  assert got["handle/recall"] == 1.0
+  assert got["handle/recall_uncertain"] == 1.0
+  assert got["handle/recall_mesh"] == 0.0
+  assert got["handle/volume_ratio"] == pytest.approx(2.0)
+  assert got["handle/body_ratio"] == pytest.approx(100 / 200)
+
+
+def test_no_handle_gives_nan_recall_and_a_body_ratio():
+  labels, _ = _scene()
+  got = metrics.handle_coverage(labels, np.zeros(len(labels), bool),
+                                labels == 1, labels == 0)
+  assert np.isnan(got["handle/recall"])
+  assert got["handle/body_ratio"] == pytest.approx(200 / 200)
+
+
+def _outputs(v=6, m=400):
+  """Trinary rule inputs: p(uncertain) high on the handle, and noise."""
+  rng = np.random.default_rng(3)
+  rows = [_scene(m, seed=i) for i in range(v)]
+  labels = np.stack([r[0] for r in rows])
+  handle = np.stack([r[1] for r in rows])
+  body = (labels == 1) & ~handle
+  p_occ = np.where(body, 0.9, 0.05) + 0.02 * rng.random((v, m))
+  p_unc = np.where(handle, rng.uniform(0.2, 0.7, (v, m)),
+                   rng.uniform(0.0, 0.5, (v, m)))
+  return sweeps.PointOutputs(
+    "trinary", labels, p_occ.astype(np.float32), p_unc.astype(np.float32),
+    np.zeros((v, 1), np.float32), np.full(v, m), None, handle,
+    np.ones(v, bool))
+
+
+def test_safe_point_meets_its_recall_at_least_volume():
+  outputs = _outputs()
+  taus, taus_u = (0.3, 0.5, 0.7), (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+  safe = sweeps.safe_point(outputs, taus, taus_u, target=0.95)
+  assert safe.met and safe.handle_recall >= 0.95
+  # Brute force: no pair that meets the target has less volume.
+  for tau in taus:
+    for tau_u in taus_u:
+      occupied = outputs.scores() >= tau
+      uncertain = outputs.uncertain(tau, tau_u) & ~occupied
+      cover = metrics.handle_coverage(outputs.labels, outputs.handle,
+                                      occupied, uncertain)
+      if np.mean(cover["handle/recall"]) >= 0.95:
+        assert np.mean(cover["handle/volume_ratio"]) >= (
+          safe.volume_ratio - 1e-9)
+
+
+def test_safe_point_falls_back_to_highest_recall_and_says_so():
+  outputs = _outputs()
+  safe = sweeps.safe_point(outputs, (0.5,), (0.65, 0.7), target=0.95)
+  assert not safe.met and safe.uncertain_threshold == 0.65
+
+
+def test_no_hidden_handle_gives_no_safe_point():
+  outputs = dataclasses.replace(_outputs(), hidden=np.zeros(6, bool))
+  assert sweeps.safe_point(outputs) is None
+
+
+def test_vessel_datasets_store_the_handle_part(tmp_path):
+  config = dataset.DatasetConfig(
+    num_objects=2, views_per_object=2, family="vessels",
+    queries=dataclasses.replace(queries.QueryConfig(), num_uniform=4000,
+                                num_surface=500))
+  generation.write_dataset(str(tmp_path), config, workers=1,
+                           progress=False)
+  data = dataset.Dataset(str(tmp_path))
+  manifest = dataset.read_manifest(str(tmp_path))
+  handled = 0
+  for obj, source in enumerate(manifest["sources"]):
+    assert source["kind"] == "procedural_vessel"
+    record = data.object(obj)
+    shape = vessels.make_vessel(source["seed"], source["split"])
+    assert record.meta["params"]["kind"] == shape.params["kind"]
+    if shape.handle_mesh is None:
+      assert record.handle is None
+      continue
+    inside = OccupancyOracle(shape.handle_mesh).contains(record.queries)
+    np.testing.assert_array_equal(record.handle, inside & record.occupancy)
+    assert record.handle.any()
+    handled += 1
+  assert handled
