@@ -1,10 +1,12 @@
-"""Inputs shared by the completion tests and `benchmarks/bm_complete.py`.
+"""Inputs shared by the completion tests and the benchmarks.
 
 Models are written with random weights drawn in numpy over the shapes of
 `nnx.eval_shape(make_model)`: building a model eagerly initialises every
 layer op by op, which costs tens of seconds on a busy CPU, while the
-abstract shapes cost none. Import with the folder on `sys.path`, as the
-benchmarks import `common`.
+abstract shapes cost none. Tests take these through the fixtures of
+`tests/conftest.py` (`random_model`, `trinary_model_path`, `mug_view`,
+`table_view`), which imports this module by path; the benchmarks import it
+with the folder on `sys.path`, as they import `common`.
 """
 
 from __future__ import annotations

@@ -6,8 +6,6 @@ fields' own quantiles so that every region compared is non-trivial.
 """
 
 import io
-import os
-import sys
 import zipfile
 
 import jax
@@ -15,35 +13,24 @@ import numpy as np
 import pytest
 import scipy.spatial
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
-
-import completion_helpers  # noqa: E402
-
-import jaxsc  # noqa: E402
-from jaxsc.completion import model as model_lib  # noqa: E402
-from jaxsc.completion import preprocess  # noqa: E402
-from jaxsc.geometry import cameras  # noqa: E402
-from jaxsc.io.errors import InputError  # noqa: E402
-from jaxsc.meshing import components  # noqa: E402
+import jaxsc
+from jaxsc.completion import model as model_lib
+from jaxsc.completion import preprocess
+from jaxsc.geometry import cameras
+from jaxsc.io.errors import InputError
+from jaxsc.meshing import components
 
 RES = 32
 
 
 @pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
-  path = tmp_path_factory.mktemp("model") / "tiny.npz"
-  return completion_helpers.write_random_model(
-    path, completion_helpers.tiny_config(3), metadata={"num_points": 256})
+def model(trinary_model_path):
+  return jaxsc.load_model(trinary_model_path)
 
 
 @pytest.fixture(scope="module")
-def model(model_path):
-  return jaxsc.load_model(model_path)
-
-
-@pytest.fixture(scope="module")
-def view():
-  return completion_helpers.mug_view()[1]
+def view(mug_view):
+  return mug_view()[1]
 
 
 @pytest.fixture(scope="module")
@@ -56,27 +43,34 @@ def _tau(result, quantile=0.9):
   return float(jax.nn.sigmoid(np.quantile(result.occupied_field, quantile)))
 
 
-def test_load_model_reads_metadata_and_caches(model, model_path):
+def test_load_model_reads_metadata_and_caches(model, trinary_model_path):
   assert model.num_points == 256 and model.default_method == "trinary"
-  assert jaxsc.load_model(str(model_path)) is model
+  assert jaxsc.load_model(str(trinary_model_path)) is model
   assert model.id.startswith("tiny:")
 
 
-def test_names_resolve_to_assets(monkeypatch, tmp_path, model_path):
+def test_names_resolve_to_assets(monkeypatch, tmp_path, trinary_model_path):
   monkeypatch.setattr(model_lib, "ASSET_DIR", tmp_path)
   with pytest.raises(InputError, match="default model is not installed"):
     jaxsc.load_model("binary")
-  (tmp_path / "trinary.npz").write_bytes(model_path.read_bytes())
+  (tmp_path / "trinary.npz").write_bytes(trinary_model_path.read_bytes())
   loaded = jaxsc.load_model("trinary")
   assert loaded.name == "trinary" and loaded.num_points == 3000
 
 
 class _Boom:
+  """Unpickling it would create `marker`: proof that code ran."""
+
+  def __init__(self, marker):
+    self.marker = str(marker)
+
   def __reduce__(self):
-    return (open, ("/tmp/jaxsc_pickle_ran", "w"))
+    return (open, (self.marker, "w"))
 
 
-def test_bad_model_files_fail_clearly_and_run_no_code(tmp_path, model_path):
+def test_bad_model_files_fail_clearly_and_run_no_code(tmp_path,
+                                                      trinary_model_path):
+  model_path, marker = trinary_model_path, tmp_path / "pickle_ran"
   with pytest.raises(InputError, match="no such model file"):
     jaxsc.load_model(tmp_path / "none.npz")
   (tmp_path / "junk.npz").write_bytes(b"not a zip")
@@ -93,12 +87,12 @@ def test_bad_model_files_fail_clearly_and_run_no_code(tmp_path, model_path):
     for item in src.namelist():
       dst.writestr(item, src.read(item))
     evil = io.BytesIO()
-    np.lib.format.write_array(evil, np.array([_Boom()], object),
+    np.lib.format.write_array(evil, np.array([_Boom(marker)], object),
                               allow_pickle=True)
     dst.writestr("evil.npy", evil.getvalue())
   with pytest.raises(InputError):
     jaxsc.load_model(tmp_path / "evil.npz")
-  assert not os.path.exists("/tmp/jaxsc_pickle_ran")
+  assert not marker.exists()
 
 
 def test_result_is_in_the_input_frame(first, view):
@@ -167,8 +161,9 @@ def test_depth_input_equals_its_points(model, view, first):
                              atol=1e-5)
 
 
-def test_batches_match_single_views_and_compile_once(model, view, first):
-  _, other = completion_helpers.mug_view(np.pi / 2)
+def test_batches_match_single_views_and_compile_once(model, view, first,
+                                                     mug_view):
+  _, other = mug_view(np.pi / 2)
   items = [{"points": view.points_cam,
             "camera_to_world": view.camera_to_world},
            {"points": other.points_cam,
@@ -222,11 +217,9 @@ def test_save_writes_every_file(first, tmp_path):
   assert not list((tmp_path / "out").glob(".*"))
 
 
-def test_gradient_method_with_a_binary_model(tmp_path, view):
-  path = completion_helpers.write_random_model(
-    tmp_path / "binary.npz", completion_helpers.tiny_config(1),
-    metadata={"num_points": 256, "threshold": 0.6,
-              "uncertain_threshold": 0.3})
+def test_gradient_method_with_a_binary_model(random_model, view):
+  path = random_model(1, name="binary", metadata={
+    "num_points": 256, "threshold": 0.6, "uncertain_threshold": 0.3})
   binary = jaxsc.load_model(path)
   assert binary.default_method == "gradient"
   result = binary.complete(points=view.points_cam, gravity=(0, 1, 0),

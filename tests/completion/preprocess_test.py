@@ -1,23 +1,11 @@
 """Tests of jaxsc.completion.preprocess: cleanup of real clouds vs. truth."""
 
-import os
-import sys
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
-
-import completion_helpers  # noqa: E402
-
-from jaxsc.completion import preprocess  # noqa: E402
-from jaxsc.geometry import cameras  # noqa: E402
-from jaxsc.io.errors import InputError  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def table_view():
-  return completion_helpers.mug_view(with_table=True)[1]
+from jaxsc.completion import preprocess
+from jaxsc.geometry import cameras
+from jaxsc.io.errors import InputError
 
 
 def _blob(rng, centre, count, radius=0.03):

@@ -8,30 +8,20 @@ quantiles to make every compared region a proper part of the points.
 """
 
 import json
-import os
-import sys
 
 import numpy as np
 import pytest
 import scipy.spatial
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
-
-import completion_helpers  # noqa: E402
-
-import jaxsc  # noqa: E402
-from jaxsc import completion  # noqa: E402
-from jaxsc.completion import methods  # noqa: E402
-from jaxsc.data import generation, pipeline, queries  # noqa: E402
-from jaxsc.data.dataset import DatasetConfig  # noqa: E402
-from jaxsc.evaluation import (
-  metrics,  # noqa: E402
-  sweeps,  # noqa: E402
-  views,  # noqa: E402
-)
-from jaxsc.meshing import marching  # noqa: E402
-from jaxsc.types import PointCloud  # noqa: E402
-from jaxsc.uncertainty import rules  # noqa: E402
+import jaxsc
+from jaxsc import completion
+from jaxsc.completion import methods
+from jaxsc.data import generation, pipeline, queries
+from jaxsc.data.dataset import DatasetConfig
+from jaxsc.evaluation import metrics, sweeps, views
+from jaxsc.meshing import marching
+from jaxsc.types import PointCloud
+from jaxsc.uncertainty import rules
 
 RES = 32
 _DATA = DatasetConfig(
@@ -48,20 +38,15 @@ def root(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def trinary(tmp_path_factory):
-  path = tmp_path_factory.mktemp("trinary") / "tri.npz"
-  completion_helpers.write_random_model(
-    path, completion_helpers.tiny_config(3), metadata={"num_points": 256})
-  return jaxsc.load_model(path)
+def trinary(trinary_model_path):
+  return jaxsc.load_model(trinary_model_path)
 
 
 @pytest.fixture(scope="module")
-def binary(tmp_path_factory):
-  path = tmp_path_factory.mktemp("binary") / "bin.npz"
-  completion_helpers.write_random_model(
-    path, completion_helpers.tiny_config(1), seed=3,
-    metadata={"num_points": 256, "note": "kept"})
-  return jaxsc.load_model(path)
+def binary(random_model):
+  # This module's own file: the sweep test stores thresholds beside it.
+  return jaxsc.load_model(random_model(
+    1, seed=3, metadata={"num_points": 256, "note": "kept"}))
 
 
 def _elements(model, root, split="test"):
@@ -268,8 +253,9 @@ def test_region_meshes_is_the_complete_path(trinary, root):
   """`region_meshes` filters only the methods the official code does."""
   settings = trinary.settings(resolution=RES)
   fields = trinary.fields(settings)
-  values = np.full((RES,) * 3, -5.0, np.float32)
-  values[4:8, 4:8, 4:8] = 5.0
+  big = np.full((RES,) * 3, -5.0, np.float32)
+  big[4:8, 4:8, 4:8] = 5.0
+  values = big.copy()
   values[20:22, 20:22, 20:22] = 5.0
   occupied, uncertain = completion.region_meshes(values, values, fields,
                                                  settings, padding=1.5)
@@ -279,3 +265,11 @@ def test_region_meshes_is_the_complete_path(trinary, root):
     values, values, gradient,
     completion.Settings("gradient", 0.5, 0.2, resolution=RES), padding=1.5)
   assert 0 < len(filtered.faces) < len(uncertain.faces)
+  # Second path: the trinary mesh is both cubes', the filtered one is the
+  # big cube's alone (the small one is under half its size).
+  both = marching.extract_mesh(values, fields.uncertain_level, padding=1.5)
+  alone = marching.extract_mesh(big, gradient.uncertain_level, padding=1.5)
+  assert len(uncertain.faces) == len(both.faces)
+  assert uncertain.volume == pytest.approx(both.volume)
+  assert len(filtered.faces) == len(alone.faces)
+  assert filtered.volume == pytest.approx(alone.volume)

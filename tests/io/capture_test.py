@@ -1,25 +1,20 @@
 """Tests of jaxsc.io.capture: one input file as camera-frame metres."""
 
 import json
-import os
-import sys
 
 import numpy as np
 import pytest
 from PIL import Image
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
-
-import completion_helpers  # noqa: E402
-
-from jaxsc.geometry import cameras, frames  # noqa: E402
-from jaxsc.io import capture, clouds  # noqa: E402
-from jaxsc.io.errors import InputError  # noqa: E402
+from jaxsc.geometry import cameras, frames
+from jaxsc.io import capture, clouds
+from jaxsc.io.errors import InputError
 
 
-@pytest.fixture(scope="module")
-def view():
-  return completion_helpers.mug_view(with_table=True)[1]
+@pytest.fixture
+def view(table_view):
+  """The conftest's mug on a table, under this module's short name."""
+  return table_view
 
 
 def _object(view):

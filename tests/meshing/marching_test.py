@@ -43,11 +43,17 @@ class ExtractMeshTest(absltest.TestCase):
 
   def test_region_touching_the_cube_is_closed_by_the_pad(self):
     # A half-space fills a whole face of the cube; the pad caps it.
-    values = np.broadcast_to(-grid.VoxelGrid(16).axis()[:, None, None],
-                             (16, 16, 16))
+    axis = grid.VoxelGrid(16).axis()
+    values = np.broadcast_to(-axis[:, None, None], (16, 16, 16))
     mesh = marching.extract_mesh(values, 0.0)
     self.assertTrue(mesh.is_watertight)
     self.assertGreater(mesh.volume, 0)
+    # The far pad puts the caps on the outer voxel centres: the box
+    # x in [c, 0], y and z in [c, -c], c the first centre.
+    c = float(axis[0])
+    np.testing.assert_allclose(mesh.volume, -c * (2 * c) ** 2, rtol=1e-4)
+    np.testing.assert_allclose(mesh.bounds, [[c, c, c], [0, -c, -c]],
+                               atol=1e-5)
 
   def test_affine_maps_to_the_callers_frame(self):
     affine = np.diag([2.0, 2.0, -2.0, 1.0])

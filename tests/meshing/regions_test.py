@@ -17,6 +17,13 @@ def _two_balls(points):
   return 20.0 * jnp.maximum(big, small)
 
 
+def _assert_ball_volumes(big, both):
+  """`big` holds the large ball alone, `both` adds the small one."""
+  np.testing.assert_allclose(big.volume, 4 / 3 * np.pi * 0.6**3, rtol=0.02)
+  np.testing.assert_allclose(both.volume - big.volume,
+                             4 / 3 * np.pi * 0.12**3, rtol=0.1)
+
+
 class RegionsTest(absltest.TestCase):
 
   @classmethod
@@ -26,17 +33,15 @@ class RegionsTest(absltest.TestCase):
 
   def test_occupied_keeps_the_largest_part_unless_asked(self):
     mesh = regions.extract_occupied(self.values)
-    np.testing.assert_allclose(mesh.volume, 4 / 3 * np.pi * 0.6**3,
-                               rtol=0.02)
     both = regions.extract_occupied(self.values, largest_only=False)
-    np.testing.assert_allclose(both.volume - mesh.volume,
-                               4 / 3 * np.pi * 0.12**3, rtol=0.1)
+    _assert_ball_volumes(mesh, both)
 
   def test_uncertain_drops_the_floater(self):
     mesh = regions.extract_uncertain(self.values, 0.0)
     self.assertLess(np.abs(mesh.vertices).max(), 0.65)
     kept = regions.extract_uncertain(self.values, 0.0, filter_small=False)
     self.assertGreater(kept.vertices[:, 0].max(), 1.0)
+    _assert_ball_volumes(mesh, kept)
 
   def test_affine_applies_after_filtering(self):
     affine = np.eye(4)

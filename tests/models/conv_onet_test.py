@@ -277,17 +277,22 @@ def test_permuted_and_padded_points_change_nothing(arch):
 def test_padded_nan_rows_give_finite_parameter_gradients():
   model = tiny_model("conv_onet_grid")
   points, queries = random_inputs(seed=3, b=1, n=10)
+  mask = jnp.asarray(np.arange(10)[None, :] < 7)
+  # Second path: the same rows masked but finite (in-cube points), which
+  # the forward ignores too; same shapes, so one compilation serves both.
+  finite = PointCloud(points=jnp.asarray(points), mask=mask)
   points[0, 7:] = np.nan
-  cloud = PointCloud(points=jnp.asarray(points),
-                     mask=jnp.asarray(np.arange(10)[None, :] < 7))
+  cloud = PointCloud(points=jnp.asarray(points), mask=mask)
   graphdef, state = nnx.split(model)
 
-  def loss(state):
+  def loss(state, cloud):
     m = nnx.merge(graphdef, state)
     return jnp.sum(m.decode(m.encode(cloud), jnp.asarray(queries)))
 
-  grads = jax.jit(jax.grad(loss))(state)
+  grad = jax.jit(jax.grad(loss))
+  grads = grad(state, cloud)
   assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
+  jax.tree.map(assert_close, grads, grad(state, finite))
 
 
 def test_batch_equals_separate_clouds():

@@ -266,6 +266,10 @@ class BoxesTest(absltest.TestCase):
     moved = np.asarray(step.boxes(batch, jax.random.key(0), 0.1))
     self.assertTrue(np.all(np.abs(moved - plain) <= 0.1 + 1e-6))
     self.assertTrue(np.all(moved != plain))
+    # The shifts are the key's own U(-0.1, 0.1) draw, one per number.
+    shifts = jax.random.uniform(jax.random.key(0), plain.shape,
+                                minval=-0.1, maxval=0.1)
+    np.testing.assert_allclose(moved - plain, shifts, atol=1e-6)
 
 
 class EvalStepTest(parameterized.TestCase):

@@ -20,6 +20,9 @@ class MeasuresTest(absltest.TestCase):
     ends = measures.logit(np.array([0.0, 1.0]))
     self.assertTrue(np.isfinite(ends).all())
     self.assertLess(ends[0], -13)
+    # 0 and 1 clip to the default margin 1e-6: logit(1e-6) and its negative.
+    end = math.log(1e-6 / (1 - 1e-6))
+    np.testing.assert_allclose(ends, [end, -end], rtol=1e-9)
 
   def test_sample_moments_match_numpy(self):
     samples = np.random.default_rng(0).random((20, 4, 7))
