@@ -1,21 +1,43 @@
-"""What the commands share: flag parsing, and the flags of a dataset split.
+"""The one builder of `jaxsc` commands, and the flags commands share.
 
-Each of these commands keeps its flags in its own `flags.FlagValues`, not in
-absl's global `FLAGS`, so both (and other commands defining `--output` or
-`--seed`) can be imported into one process, as the tests do. The parser
-takes the command's flags first, then absl's own (`--verbosity`, ...) from
-the rest; any flag error exits with status 2.
+Every command module makes one `Command` from its name and docstring,
+defines its flags through it and hands `Command.run` its `main`:
+
+  COMMAND = command.Command("views", __doc__)
+  _OUTPUT = COMMAND.output("views.png", "PNG file to write")
+  _SEED = COMMAND.seed("first mug seed")
+
+  def run(argv):
+    COMMAND.run(main, argv)
+
+So every command behaves the same: `--help` prints the module docstring
+and the flags (exit 0); a usage error (unknown flag, bad value, missing
+required flag, or an `app.UsageError` from `main`) prints one line `jaxsc
+CMD: problem. Try --help.` on stderr and exits 2; `--quiet` is on every
+command, `-o/--output` on every one that writes, `--seed` defaults to 0 and
+`--batch_size` to 4 wherever they exist. Flags live in the command's own
+`flags.FlagValues`, not absl's global `FLAGS`, so every command can be
+imported into one process, as the tests do; absl's own flags
+(`--verbosity`, ...) are parsed from what the command leaves.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 from absl import app, flags, logging
 
 HELP_FLAGS = ("-h", "--help", "-help", "--helpshort", "--helpfull")
+# Defaults of the flags several commands define: one value everywhere, so
+# a flag means the same in each command.
+SEED = 0
+# complete pads a short batch to this size, so a smaller default wastes
+# less on one input; 4 was also the fastest per shape in README's Speed.
+BATCH_SIZE = 4
 
 
 def is_number(text: str) -> bool:
@@ -56,80 +78,199 @@ def join_vector_flags(argv: list[str], names: Sequence[str]) -> list[str]:
   return out
 
 
-def flags_parser(flag_values: flags.FlagValues, program: str, doc: str,
-                 vector_flags: Sequence[str] = ()
-                 ) -> Callable[[list[str]], list[str]]:
-  """An `app.run` flags parser for a command's own `FlagValues`.
-
-  Args:
-    flag_values: the command's flags.
-    program: e.g. "jaxsc complete", for messages.
-    doc: the command's help text (its module docstring).
-    vector_flags: flags that take several space-separated numbers.
-
-  Returns:
-    `argv -> positional arguments` (program name first).
-  """
-  def parse(argv: list[str]) -> list[str]:
-    if any(arg in HELP_FLAGS for arg in argv[1:]):
-      print(doc.strip() + "\n\nflags:\n" + flag_values.get_help())
-      sys.exit(0)
-    try:
-      rest = flag_values(join_vector_flags(list(argv), vector_flags),
-                         known_only=True)
-      return flags.FLAGS(rest)
-    except flags.Error as err:
-      print(f"{program}: {err}\nTry --help.", file=sys.stderr)
-      sys.exit(2)
-
-  return parse
-
-
-def run(main: Callable[[list[str]], int], argv: list[str],
-        flag_values: flags.FlagValues, doc: str,
-        vector_flags: Sequence[str] = ()) -> None:
-  """Runs a command's absl main with its own flags, from their defaults.
-
-  A `app.UsageError` from `main` prints one line and exits with status 2.
-
-  Args:
-    main: the absl main, returning the exit status.
-    argv: the command line, program name first.
-    flag_values: the command's flags.
-    doc: its help text.
-    vector_flags: see `flags_parser`.
-  """
-  program = argv[0]
-
-  def checked(args: list[str]) -> int:
-    try:
-      return main(args)
-    except app.UsageError as err:
-      print(f"{program}: {err}\nTry --help.", file=sys.stderr)
-      return 2
-
-  flag_values.unparse_flags()
-  app.run(checked, argv=argv,
-          flags_parser=flags_parser(flag_values, program, doc, vector_flags))
-
-
 def quiet_libraries() -> None:
-  """Hides INFO logs of JAX's start-up unless --verbosity was given."""
+  """Hides INFO logs (JAX's start-up, orbax's saves) unless --verbosity was
+  given."""
   if not flags.FLAGS["verbosity"].present:
     logging.set_verbosity(logging.WARNING)
 
 
-def definer(flag_values: flags.FlagValues) -> Callable[..., flags.FlagHolder]:
-  """`define(kind, name, default, help, **kwargs)` into `flag_values`.
+def _default_text(flag: flags.Flag) -> str:
+  value = flag.default
+  if value is None or value == []:
+    return ""
+  if isinstance(value, bool):
+    value = str(value).lower()
+  elif isinstance(value, list | tuple):
+    value = ",".join(map(str, value))
+  return f" (default: {value})"
 
-  `kind` names absl's `DEFINE_<kind>` ("string", "integer", "enum", ...).
+
+class Command:
+  """One `jaxsc` command: its flags, help, parsing and usage errors.
+
+  Attributes:
+    name: e.g. "train".
+    program: e.g. "jaxsc train", the start of every message.
+    flags: the command's own `flags.FlagValues`.
+    quiet: the `--quiet` flag.
+    overrides: after parsing, `{"a.b": "text"}` of the
+      `--<overrides>.a.b=text` arguments, in order (see `__init__`).
   """
 
-  def define(kind, name, default, text, **kwargs):
-    return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
-                                            flag_values=flag_values, **kwargs)
+  def __init__(self, name: str, doc: str, *, quiet: str = "errors",
+               args: bool = False, vector_flags: Sequence[str] = (),
+               overrides: str | None = None):
+    """Makes a command with its `--quiet` flag.
 
-  return define
+    Args:
+      name: the command's name.
+      doc: its help text (the module docstring, with examples).
+      quiet: what `--quiet` still prints.
+      args: whether it takes positional arguments (else they are a usage
+        error).
+      vector_flags: flags that take several space-separated numbers.
+      overrides: a prefix, e.g. "config": `--config.a.b=value` (or
+        `--config.a.b value`) arguments are collected into `overrides`
+        instead of being parsed as flags.
+    """
+    self.name, self.program, self.doc = name, f"jaxsc {name}", doc
+    self.flags = flags.FlagValues()
+    self.overrides: dict[str, str] = {}
+    self._args, self._vector_flags = args, tuple(vector_flags)
+    self._prefix = overrides
+    self._listed: list[flags.FlagHolder] = []
+    self._aliases: dict[str, list[str]] = {}
+    self._required: list[flags.FlagHolder] = []  # FlagHolder has no ==
+    self.quiet = self.define("bool", "quiet", False, f"print {quiet} only")
+
+  def define(self, kind: str, name: str, default, text: str, *,
+             required: bool = False, **kwargs) -> flags.FlagHolder:
+    """Defines `--name` with absl's `DEFINE_<kind>` ("string", "integer",
+    "enum", "multi_string", ...); `kwargs` go to it (`short_name`,
+    `enum_values`, `lower_bound`, ...). A `required` flag left unset is a
+    usage error."""
+    holder = getattr(flags, f"DEFINE_{kind}")(
+      name, default, help=text, flag_values=self.flags, **kwargs)
+    self._listed.append(holder)
+    if required:
+      self._required.append(holder)
+    return holder
+
+  def alias(self, name: str, original: str) -> None:
+    """`--name` also sets `--original`."""
+    flags.DEFINE_alias(name, original, flag_values=self.flags)
+    self._aliases.setdefault(original, []).append(name)
+
+  def output(self, default: str | None = None, text: str = "output folder",
+             *, required: bool = False) -> flags.FlagHolder:
+    """`-o/--output`, where the command writes."""
+    return self.define("string", "output", default, text, short_name="o",
+                       required=required)
+
+  def seed(self, text: str) -> flags.FlagHolder:
+    """`--seed`, default `SEED`."""
+    return self.define("integer", "seed", SEED, text)
+
+  def batch_size(self, text: str = "views per compiled call"
+                 ) -> flags.FlagHolder:
+    """`--batch_size`, default `BATCH_SIZE`."""
+    return self.define("integer", "batch_size", BATCH_SIZE, text,
+                       lower_bound=1)
+
+  def help(self) -> str:
+    """The docstring, then each flag with its names, help and default."""
+    lines = [self.doc.strip(), "", "flags:"]
+    # --quiet last: the command's own flags matter more.
+    for holder in sorted(self._listed, key=lambda h: h.name == "quiet"):
+      flag = self.flags[holder.name]
+      names = [f"-{flag.short_name}"] if flag.short_name else []
+      names.append(f"--[no]{flag.name}" if flag.boolean
+                   else f"--{flag.name}")
+      names += [f"--{a}" for a in self._aliases.get(flag.name, [])]
+      required = (" (required)" if any(holder is h for h in self._required)
+                  else "")
+      lines.append("  " + ", ".join(names))
+      text = " ".join((flag.help + required).split())
+      lines += textwrap.wrap(text + _default_text(flag), 78,
+                             initial_indent=" " * 6, subsequent_indent=" " * 6)
+    lines += ["", "absl's logging flags (--verbosity=0 shows INFO logs, "
+              "...) apply too."]
+    return "\n".join(lines)
+
+  def usage_error(self, error: Exception | str) -> int:
+    """Prints `jaxsc CMD: problem. Try --help.` on one line of stderr;
+    returns the exit status 2."""
+    problem = " ".join(str(error).split()).rstrip(".")
+    print(f"{self.program}: {problem}. Try --help.", file=sys.stderr)
+    return 2
+
+  def _take_overrides(self, argv: list[str]) -> list[str]:
+    """`argv` without the `--<prefix>.key[=]value` arguments, which go to
+    `self.overrides`."""
+    self.overrides = {}
+    if self._prefix is None:
+      return argv
+    start = f"--{self._prefix}."
+    out, i = [], 0
+    while i < len(argv):
+      token = argv[i]
+      i += 1
+      if not token.startswith(start):
+        out.append(token)
+        continue
+      key, equals, value = token[len(start):].partition("=")
+      if not equals:
+        if i == len(argv) or (argv[i].startswith("-")
+                              and not is_number(argv[i])):
+          raise app.UsageError(f"{token} needs a value: {token}=VALUE")
+        value, i = argv[i], i + 1
+      if not key:
+        raise app.UsageError(f"{token}: name a key, e.g. "
+                             f"{start}train.num_steps=10")
+      self.overrides[key] = value
+    return out
+
+  def parse(self, argv: list[str]) -> list[str]:
+    """An `app.run` flags parser: the positional arguments, program first.
+
+    Exits 0 after printing the help, 2 after a usage error.
+    """
+    if any(arg in HELP_FLAGS for arg in argv[1:]):
+      print(self.help())
+      sys.exit(0)
+    try:
+      argv = join_vector_flags(self._take_overrides(list(argv)),
+                               self._vector_flags)
+      rest = flags.FLAGS(self.flags(argv, known_only=True))
+      if not self._args and len(rest) > 1:
+        raise app.UsageError(f"unexpected arguments {rest[1:]}")
+      for holder in self._required:
+        if holder.value is None:
+          raise app.UsageError(f"give --{holder.name}")
+    except (flags.Error, app.UsageError) as err:
+      sys.exit(self.usage_error(err))
+    return rest
+
+  def run(self, main: Callable[[list[str]], int | None],
+          argv: list[str]) -> NoReturn:
+    """Parses `argv` (program name first) from the flags' defaults and
+    exits with `main`'s status; an `app.UsageError` from `main` is a usage
+    error (exit 2)."""
+
+    def checked(args: list[str]) -> int:
+      quiet_libraries()
+      try:
+        return main(args) or 0
+      except app.UsageError as err:
+        return self.usage_error(err)
+
+    self.flags.unparse_flags()
+    app.run(checked, argv=argv, flags_parser=self.parse)
+    raise AssertionError("app.run returned")  # it always exits
+
+
+def mug_with_handle(seed: int, tries: int = 50):
+  """`(seed, shape)` of the first procedural mug from `seed` on that has a
+  handle (`jaxsc demo`, `jaxsc figure`)."""
+  from jaxsc.shapes import mugs
+
+  for offset in range(tries):
+    shape = mugs.make_mug(seed + offset)
+    if shape.handle_mesh is not None:
+      return seed + offset, shape
+  raise app.UsageError(f"--seed={seed}: no mug with a handle among seeds "
+                       f"{seed}..{seed + tries - 1}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,51 +288,34 @@ class SplitFlags:
   quiet: flags.FlagHolder
 
 
-def define_split_flags(flag_values: flags.FlagValues, *, split: str,
-                       quiet: str) -> SplitFlags:
+def define_split_flags(command: Command, *, split: str) -> SplitFlags:
   """Defines `--dataset --protocol --split --output --max_views
-  --batch_size --augment --seed --quiet` (`jaxsc evaluate`, `jaxsc sweep`).
+  --batch_size --augment --seed` (`jaxsc evaluate`, `jaxsc sweep`).
 
   Args:
-    flag_values: the command's own flags.
+    command: the command.
     split: the default split ("test" to evaluate, "val" to tune).
-    quiet: what `--quiet` still prints.
   """
-  define = definer(flag_values)
+  define = command.define
   return SplitFlags(
-    dataset=define("string", "dataset", None, "dataset directory"),
+    dataset=define("string", "dataset", None, "dataset directory",
+                   required=True),
     protocol=define("enum", "protocol", "view",
                     "novel views of training objects, or novel instances",
                     enum_values=["view", "instance", "novel_view",
                                  "novel_instance"]),
     split=define("enum", "split", split, "dataset split",
                  enum_values=["train", "val", "test"]),
-    output=define("string", "output", None, "output folder",
-                  short_name="o"),
+    output=command.output(required=True),
     max_views=define("integer", "max_views", None,
                      "use at most N views, evenly spread over the split; "
-                     "default all"),
-    batch_size=define("integer", "batch_size", 4, "views per compiled call"),
+                     "default all", lower_bound=1),
+    batch_size=command.batch_size(),
     augment=define("bool", "augment", True,
                    "Algorithm 1's noise on the inputs, as the official "
                    "evaluation"),
-    seed=define("integer", "seed", 0, "seed of the inputs and sampling"),
-    quiet=define("bool", "quiet", False, f"print {quiet} only"))
-
-
-def check_split_flags(split_flags: SplitFlags,
-                      more: Sequence[tuple[flags.FlagHolder, int]] = ()
-                      ) -> None:
-  """Usage errors (exit 2) for a missing dataset or output, or a count
-  below its least value (`max_views`, `batch_size` and `more`)."""
-  for flag in (split_flags.dataset, split_flags.output):
-    if flag.value is None:
-      raise app.UsageError(f"give --{flag.name}", exitcode=2)
-  for flag, low in ((split_flags.max_views, 1), (split_flags.batch_size, 1),
-                    *more):
-    if flag.value is not None and flag.value < low:
-      raise app.UsageError(f"--{flag.name} must be >= {low}, got "
-                           f"{flag.value}", exitcode=2)
+    seed=command.seed("seed of the inputs and sampling"),
+    quiet=command.quiet)
 
 
 def split_views(split_flags: SplitFlags, log: Callable[[str], None]

@@ -24,21 +24,17 @@ import pathlib
 import sys
 import time
 
-from absl import app, flags
+from absl import app
 
 from jaxsc.cli import command
 from jaxsc.completion import methods
 
-# This command's own flags (see `jaxsc.cli.command`).
-FLAGS = flags.FlagValues()
-
-
-def _define(kind, name, default, text, **kwargs):
-  return getattr(flags, f"DEFINE_{kind}")(name, default, help=text,
-                                          flag_values=FLAGS, **kwargs)
-
-
-_OUTPUT = _define("string", "output", None, "output folder", short_name="o")
+# Flags that take several numbers: `--intrinsics 1 2 3 4`.
+VECTOR_FLAGS = ("intrinsics", "extrinsic", "gravity", "crop")
+COMMAND = command.Command("complete", __doc__, args=True,
+                          vector_flags=VECTOR_FLAGS)
+_define = COMMAND.define
+_OUTPUT = COMMAND.output(required=True)
 _MODEL = _define("string", "model", None,
                  "model name (trinary, binary, dropout, vae) or .npz file; "
                  "default: the method's committed model")
@@ -88,17 +84,13 @@ _CLUSTER_GAP = _define("float", "cluster_gap", None,
 _OUTLIERS = _define("bool", "remove_outliers", False,
                     "statistical outlier removal")
 _OUTLIER_NEIGHBORS = _define("integer", "outlier_neighbors", 20,
-                             "k of the outlier test")
+                             "k of the outlier test", lower_bound=1)
 _OUTLIER_STD = _define("float", "outlier_std", 3.0,
                        "outlier cut, in standard deviations")
-_BATCH_SIZE = _define("integer", "batch_size", 8, "views per batch")
-_SEED = _define("integer", "seed", 0, "seed of resampling and sampling")
+_BATCH_SIZE = COMMAND.batch_size(
+  "views per batch (a last, shorter batch is padded to it)")
+_SEED = COMMAND.seed("seed of resampling and sampling")
 _PREVIEW = _define("bool", "preview", True, "draw preview.png")
-_QUIET = _define("bool", "quiet", False, "print errors only")
-
-# Flags that take several numbers: `--intrinsics 1 2 3 4`.
-VECTOR_FLAGS = ("intrinsics", "extrinsic", "gravity", "crop")
-PROGRAM = "jaxsc complete"
 
 
 def split_values(text: str | None) -> list[str] | None:
@@ -147,7 +139,7 @@ def _cleanup(unit_scale: float):
   if crop is not None:
     if len(crop) != 6:
       raise app.UsageError(f"--crop needs 6 numbers (lo_x lo_y lo_z hi_x "
-                           f"hi_y hi_z), got {crop}", exitcode=2)
+                           f"hi_y hi_z), got {crop}")
     crop = ([float(v) for v in crop[:3]], [float(v) for v in crop[3:]])
   defaults = preprocess.Cleanup()
   lengths = {}
@@ -164,7 +156,7 @@ def _cleanup(unit_scale: float):
       plane_distance=lengths.get("plane_distance", defaults.plane_distance),
       cluster_gap=lengths.get("cluster_gap", defaults.cluster_gap))
   except ValueError as err:
-    raise app.UsageError(str(err), exitcode=2) from None
+    raise app.UsageError(str(err)) from None
 
 
 class _Log:
@@ -262,22 +254,17 @@ def _save(results, names, load_seconds, log) -> int:
 def complete_files(args: list[str]) -> int:
   """Runs the command on positional arguments; returns the exit status."""
   if not args:
-    raise app.UsageError("give at least one INPUT (file or directory)",
-                         exitcode=2)
-  if _OUTPUT.value is None:
-    raise app.UsageError("give an output folder: -o OUT/", exitcode=2)
+    raise app.UsageError("give at least one INPUT (file or directory)")
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
   paths = expand_inputs(args)
   if not paths:
-    raise app.UsageError(f"no input files in {args}", exitcode=2)
+    raise app.UsageError(f"no input files in {args}")
   if _MASK.value is not None and len(paths) > 1:
     raise app.UsageError("--mask is for a single input; give batches their "
-                         "masks in sidecar JSON files", exitcode=2)
-  if _BATCH_SIZE.value < 1:
-    raise app.UsageError("--batch_size must be >= 1", exitcode=2)
-  log = _Log(_QUIET.value)
+                         "masks in sidecar JSON files")
+  log = _Log(COMMAND.quiet.value)
   unit_scale = capture.UNITS[_UNITS.value]
   kwargs = _settings_kwargs(_cleanup(unit_scale))
   model = _load_model(log)
@@ -289,7 +276,7 @@ def complete_files(args: list[str]) -> int:
     log.error(str(err))
     return 1
   except ValueError as err:
-    raise app.UsageError(str(err), exitcode=2) from None
+    raise app.UsageError(str(err)) from None
   captures, load_seconds = _load_captures(paths, log)
   ready = [c for c in captures if not isinstance(c, Exception)]
   log.info(f"completing {len(ready)} of {len(paths)} input(s) with "
@@ -318,14 +305,13 @@ def _complete(model, captures, kwargs, log) -> list:
 
 def main(argv: list[str]) -> int:
   """Runs the command (absl main); returns the exit status."""
-  command.quiet_libraries()
   return complete_files(argv[1:])
 
 
 def run(argv: list[str]) -> None:
   """Entry point used by `jaxsc.cli.main`."""
-  command.run(main, argv, FLAGS, __doc__, VECTOR_FLAGS)
+  COMMAND.run(main, argv)
 
 
 if __name__ == "__main__":
-  run([PROGRAM] + sys.argv[1:])
+  run([COMMAND.program] + sys.argv[1:])

@@ -1,6 +1,8 @@
 """`jaxsc data`: write a labelled training dataset to disk.
 
-  jaxsc data --output=data/mugs            # the default: 200 mugs x 50 views
+  jaxsc data -o data/mugs                  # the default: 200 mugs x 50 views
+  jaxsc data -o data/shapenet --mesh_dir=ShapeNet/03797390 --up=y
+  jaxsc data -o data/mugs --verify
 
 The default recipe (~1.4 GB; ~6 min on 2 idle cores with --workers=2)
 feeds a ~1-1.5 h CPU training run: 8,000 novel-view training views, 7,000
@@ -8,38 +10,50 @@ novel-instance ones. Procedural mugs by default; `--mesh_dir` takes a
 directory of mesh files instead (ShapeNet: `--up=y`). A killed run resumes
 where it stopped when started again with the same flags; `--verify` checks
 a finished dataset's shards against their SHA-256 in the manifest.
+
+Exit status: 0 on success, 1 if the dataset cannot be written or fails
+--verify, 2 for a usage error.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 
-from absl import app, flags
+from absl import app
 
+from jaxsc.cli import command
 from jaxsc.data import dataset, generation, queries
 
-_OUTPUT = flags.DEFINE_string("output", None, "dataset directory to write")
-_NUM_OBJECTS = flags.DEFINE_integer(
-  "num_objects", 200, "objects (mesh dir: at most this many files)")
-_VIEWS = flags.DEFINE_integer("views_per_object", 50,
-                              "rendered views of each object")
-_MESH_DIR = flags.DEFINE_string(
-  "mesh_dir", None, "directory of OBJ/OFF/PLY/STL meshes; default: "
-  "procedural mugs")
-_UP = flags.DEFINE_enum("up", "z", ["x", "y", "z"],
-                        "up axis of the mesh files (ShapeNet: y)")
-_SEED = flags.DEFINE_integer("seed", 0, "root seed of the dataset")
-_WORKERS = flags.DEFINE_integer("workers", 2, "worker processes")
-_NUM_QUERIES = flags.DEFINE_integer(
-  "num_queries", 100_000, "uniform query points per object")
-_NUM_SURFACE = flags.DEFINE_integer(
-  "num_surface_queries", 25_000, "near-surface query points per object")
-_REQUIRE_HANDLE = flags.DEFINE_boolean(
-  "require_handle", True, "procedural: only mugs with a handle")
-_VERIFY = flags.DEFINE_boolean(
-  "verify", False, "only check an existing dataset's shards")
-_PROGRESS = flags.DEFINE_boolean("progress", True, "show a progress bar")
+COMMAND = command.Command("data", __doc__)
+_define = COMMAND.define
+_OUTPUT = COMMAND.output(text="dataset directory to write", required=True)
+_NUM_OBJECTS = _define(
+  "integer", "num_objects", 200,
+  "objects (mesh dir: at most this many files)", lower_bound=1)
+_VIEWS = _define("integer", "views_per_object", 50,
+                 "rendered views of each object", lower_bound=1)
+_MESH_DIR = _define(
+  "string", "mesh_dir", None, "directory of OBJ/OFF/PLY/STL meshes; "
+  "default: procedural mugs")
+_UP = _define("enum", "up", "z", "up axis of the mesh files (ShapeNet: y)",
+              enum_values=["x", "y", "z"])
+_SEED = COMMAND.seed("root seed of the dataset")
+_WORKERS = _define("integer", "workers", 2, "worker processes",
+                   lower_bound=1)
+_NUM_QUERIES = _define(
+  "integer", "num_queries", 100_000, "uniform query points per object",
+  lower_bound=1)
+_NUM_SURFACE = _define(
+  "integer", "num_surface_queries", 25_000,
+  "near-surface query points per object", lower_bound=0)
+_REQUIRE_HANDLE = _define(
+  "bool", "require_handle", True, "procedural: only mugs with a handle")
+_VERIFY = _define(
+  "bool", "verify", False, "only check an existing dataset's shards")
+_PROGRESS = _define("bool", "progress", True,
+                    "show a progress bar (not with --quiet)")
 
 
 def _config() -> dataset.DatasetConfig:
@@ -52,31 +66,36 @@ def _config() -> dataset.DatasetConfig:
                                 num_surface=_NUM_SURFACE.value))
 
 
-def main(argv: list[str]) -> None:
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  if not _OUTPUT.value:
-    raise app.UsageError("--output is required")
-  if _WORKERS.value < 1:
-    raise app.UsageError(f"--workers must be >= 1, got {_WORKERS.value}")
+def main(argv: list[str]) -> int:
+  """Writes or verifies the dataset (absl main); returns the exit status."""
+  del argv  # no positional arguments (the builder checks)
+  try:
+    config = _config()
+  except ValueError as e:  # DatasetConfig's checks of the flags' values
+    raise app.UsageError(str(e)) from None
+  quiet = COMMAND.quiet.value
   try:
     if _VERIFY.value:
       dataset.Dataset(_OUTPUT.value).verify()
-      print(f"{_OUTPUT.value}: every shard matches the manifest")
-      return
+      if not quiet:
+        print(f"{_OUTPUT.value}: every shard matches the manifest")
+      return 0
     manifest = generation.write_dataset(
-      _OUTPUT.value, _config(), workers=_WORKERS.value,
-      progress=_PROGRESS.value)
-  except (dataset.DatasetError, ValueError) as e:
-    raise app.UsageError(str(e)) from e
-  print(json.dumps({"output": _OUTPUT.value, **manifest["counts"],
-                    **manifest["timing"]}, indent=1))
+      _OUTPUT.value, config, workers=_WORKERS.value,
+      progress=_PROGRESS.value and not quiet)
+  except (dataset.DatasetError, ValueError, OSError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 1
+  if not quiet:
+    print(json.dumps({"output": _OUTPUT.value, **manifest["counts"],
+                      **manifest["timing"]}, indent=1))
+  return 0
 
 
-def run(argv: list[str] | None = None) -> None:
-  """Entry point used by `jaxsc data`."""
-  app.run(main, argv=argv)
+def run(argv: list[str]) -> None:
+  """Entry point used by `jaxsc.cli.main`."""
+  COMMAND.run(main, argv)
 
 
 if __name__ == "__main__":
-  run()
+  run([COMMAND.program] + sys.argv[1:])

@@ -10,6 +10,9 @@ OUT/handle_hidden/ and OUT/handle_visible/ (as `jaxsc complete` does) and
 prints the metrics against ground truth: occupied IoU, uncertain IoU (the
 uncertain labels of `jaxsc.data.uncertain`) and Chamfer-L1 (x100, in units
 of the mug's size, as the paper's tables).
+
+Exit status: 0 on success, 1 if the model cannot be loaded, 2 for a usage
+error.
 """
 
 from __future__ import annotations
@@ -19,34 +22,29 @@ import pathlib
 import sys
 
 import numpy as np
-from absl import app, flags
+from absl import app
 
 from jaxsc.cli import command
 from jaxsc.completion import methods
 
-# This command's own flags (see `jaxsc.cli.command`).
-FLAGS = flags.FlagValues()
-_OUTPUT = flags.DEFINE_string("output", "jaxsc_demo", "output folder",
-                              short_name="o", flag_values=FLAGS)
-_MODEL = flags.DEFINE_string(
-  "model", None, "model name or .npz file; default: the method's committed "
-  "model", flag_values=FLAGS)
-_METHOD = flags.DEFINE_enum(
-  "method", None, list(methods.METHODS),
+COMMAND = command.Command("demo", __doc__, quiet="the metrics")
+_OUTPUT = COMMAND.output("jaxsc_demo")
+_MODEL = COMMAND.define(
+  "string", "model", None, "model name or .npz file; default: the method's "
+  "committed model")
+_METHOD = COMMAND.define(
+  "enum", "method", None,
   "uncertain-region method; default trinary (or the --model's own)",
-  flag_values=FLAGS)
-_RESOLUTION = flags.DEFINE_integer("resolution", 128, "grid voxels per axis",
-                                   flag_values=FLAGS)
-_SEED = flags.DEFINE_integer(
-  "seed", 1, "mug seed (the first seed from here whose mug has a handle)",
-  flag_values=FLAGS)
-_NUM_QUERIES = flags.DEFINE_integer(
-  "num_queries", 100_000, "uniform points the IoUs are counted on",
-  flag_values=FLAGS)
-_PREVIEW = flags.DEFINE_bool("preview", True, "draw preview.png",
-                             flag_values=FLAGS)
-_QUIET = flags.DEFINE_bool("quiet", False, "print the metrics only",
-                           flag_values=FLAGS)
+  enum_values=list(methods.METHODS))
+_RESOLUTION = COMMAND.define("integer", "resolution", 128,
+                             "grid voxels per axis")
+_SEED = COMMAND.seed(
+  "the first mug seed: the first mug from here with a handle is used, and "
+  "its seed also seeds the noise and the query points")
+_NUM_QUERIES = COMMAND.define(
+  "integer", "num_queries", 100_000, "uniform points the IoUs are counted "
+  "on", lower_bound=1)
+_PREVIEW = COMMAND.define("bool", "preview", True, "draw preview.png")
 
 # (folder, camera azimuth relative to the handle in degrees): 180 looks from
 # the far side, so the body hides the handle; 90 sees it from the side.
@@ -54,18 +52,6 @@ VIEWS = (("handle_hidden", 180.0), ("handle_visible", 90.0))
 ELEVATION_DEG = 35.0
 DISTANCE_M = 0.6
 SIZE_M = 0.1
-
-
-def mug_with_handle(seed: int, tries: int = 50):
-  """The first procedural mug from `seed` on that has a handle."""
-  from jaxsc.shapes import mugs
-
-  for offset in range(tries):
-    shape = mugs.make_mug(seed + offset)
-    if shape.handle_mesh is not None:
-      return shape
-  raise ValueError(f"no mug with a handle among seeds {seed}.."
-                   f"{seed + tries - 1}")
 
 
 def synthesize(shape, seed: int) -> list:
@@ -130,15 +116,13 @@ def _cell(value: float) -> str:
 
 def main(argv: list[str]) -> int:
   """Runs the demo (absl main); returns the exit status."""
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}", exitcode=2)
-  command.quiet_libraries()
+  del argv  # no positional arguments (the builder checks)
   from jaxsc import completion
   from jaxsc.data import uncertain
   from jaxsc.io.errors import InputError
   from jaxsc.shapes.occupancy import OccupancyOracle
 
-  say = (lambda *a: None) if _QUIET.value else print
+  say = (lambda *a: None) if COMMAND.quiet.value else print
   name = _MODEL.value or methods.get(_METHOD.value or methods.METHODS[0]).model
   try:
     model = completion.load_model(name)
@@ -148,15 +132,16 @@ def main(argv: list[str]) -> int:
     print(f"error: {err}", file=sys.stderr)
     return 1
   except ValueError as err:
-    raise app.UsageError(str(err), exitcode=2) from None
-  shape = mug_with_handle(_SEED.value)
+    raise app.UsageError(str(err)) from None
+  # Mug 0 has no handle: seeds 0 and 1 give the same demo.
+  seed, shape = command.mug_with_handle(_SEED.value)
   say(f"mug {shape.name}: synthesizing {len(VIEWS)} views")
-  views = synthesize(shape, _SEED.value)
+  views = synthesize(shape, seed)
   results = model.complete_many(
     [{"points": points, "camera_to_world": view.camera_to_world,
       "source": name} for name, view, points in views],
     batch_size=len(views), **settings)
-  queries = np.random.default_rng(_SEED.value).uniform(
+  queries = np.random.default_rng(seed).uniform(
     -0.55, 0.55, (_NUM_QUERIES.value, 3))
   oracle = OccupancyOracle(shape.mesh)
   labeller = uncertain.RegionLabeller(shape, queries, oracle=oracle)
@@ -181,8 +166,8 @@ def main(argv: list[str]) -> int:
 
 def run(argv: list[str]) -> None:
   """Entry point used by `jaxsc.cli.main`."""
-  command.run(main, argv, FLAGS, __doc__)
+  COMMAND.run(main, argv)
 
 
 if __name__ == "__main__":
-  run(["jaxsc demo"] + sys.argv[1:])
+  run([COMMAND.program] + sys.argv[1:])

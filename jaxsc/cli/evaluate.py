@@ -28,18 +28,14 @@ from __future__ import annotations
 import pathlib
 import sys
 
-from absl import app, flags
+from absl import app
 
 from jaxsc.cli import command
 from jaxsc.completion import methods
 
-# This command's own flags (see `jaxsc.cli.command`).
-FLAGS = flags.FlagValues()
-
-
-_define = command.definer(FLAGS)
-_DATA = command.define_split_flags(FLAGS, split="test",
-                                    quiet="errors and the table")
+COMMAND = command.Command("evaluate", __doc__, quiet="errors and the table")
+_define = COMMAND.define
+_DATA = command.define_split_flags(COMMAND, split="test")
 _MODEL = _define("multi_string", "model", [],
                  "model name (trinary, binary, dropout, vae) or .npz file; "
                  "repeat for several columns")
@@ -55,13 +51,12 @@ _CHAMFER = _define("bool", "chamfer", True,
                    "extract meshes and score Chamfer-L1 (--nochamfer: point "
                    "metrics only, much faster)")
 _CHAMFER_SAMPLES = _define("integer", "chamfer_samples", 100_000,
-                           "surface samples per mesh for Chamfer-L1")
+                           "surface samples per mesh for Chamfer-L1",
+                           lower_bound=1)
 _THRESHOLD = _define("float", "threshold", None,
                      "tau of every column; default each model's tuned one")
 _UNCERTAIN = _define("float", "uncertain_threshold", None,
                      "tau_u of every column; default each model's tuned one")
-
-PROGRAM = "jaxsc evaluate"
 
 
 def pairs(models: list[str], method_flags: list[str]
@@ -70,13 +65,13 @@ def pairs(models: list[str], method_flags: list[str]
 
   if not models and not method_flags:
     raise app.UsageError("give at least one --model (or --method, for its "
-                         "committed model)", exitcode=2)
+                         "committed model)")
   if not models:
     models = [methods.get(m).model for m in method_flags]
   if method_flags and len(method_flags) != len(models):
     raise app.UsageError(f"give --method once per --model or never; got "
                          f"{len(models)} model(s) and {len(method_flags)} "
-                         "method(s)", exitcode=2)
+                         "method(s)")
   return list(zip(models, method_flags or [None] * len(models),
                   strict=True))
 
@@ -92,10 +87,6 @@ def column_names(methods_used: list[str], model_names: list[str]
       name += "'"
     names.append(name)
   return names
-
-
-def _check_flags() -> None:
-  command.check_split_flags(_DATA, [(_CHAMFER_SAMPLES, 1)])
 
 
 def _load(pairs_, log):
@@ -115,16 +106,13 @@ def _load(pairs_, log):
       log(f"error: {err}")
       return None
     except ValueError as err:
-      raise app.UsageError(f"--model {name}: {err}", exitcode=2) from None
+      raise app.UsageError(f"--model {name}: {err}") from None
     out.append((model, settings))
   return out
 
 
-def evaluate(argv_rest: list[str]) -> int:
+def evaluate() -> int:
   """Runs the command; returns the exit status."""
-  if argv_rest:
-    raise app.UsageError(f"unexpected arguments {argv_rest}", exitcode=2)
-  _check_flags()
   from tqdm import tqdm
 
   from jaxsc import atomic
@@ -195,14 +183,14 @@ def evaluate(argv_rest: list[str]) -> int:
 
 def main(argv: list[str]) -> int:
   """Runs the command (absl main); returns the exit status."""
-  command.quiet_libraries()
-  return evaluate(argv[1:])
+  del argv  # no positional arguments (the builder checks)
+  return evaluate()
 
 
 def run(argv: list[str]) -> None:
   """Entry point used by `jaxsc.cli.main`."""
-  command.run(main, argv, FLAGS, __doc__)
+  COMMAND.run(main, argv)
 
 
 if __name__ == "__main__":
-  run([PROGRAM] + sys.argv[1:])
+  run([COMMAND.program] + sys.argv[1:])

@@ -1,42 +1,49 @@
 """`jaxsc figure`: a view with a hidden handle and its uncertain region.
 
-  jaxsc figure --output=uncertain.png [--seed=1 --azimuth=180]
-  jaxsc figure --output=uncertain.png --dataset=data/mugs --view=17
+  jaxsc figure -o uncertain.png [--seed=0 --azimuth=180]
+  jaxsc figure -o uncertain.png --dataset=data/mugs --view=17
 
 Like the paper's Fig. 1: the input points, the true (hidden) handle and the
 ground-truth uncertain region, seen from above and from the side, in the
 gravity-aligned frame (x: away from the camera, z: up; millimetres about
-the input's centre). Without `--dataset` a procedural mug is rendered and
-labelled on the spot.
+the input's centre). Without `--dataset` the first procedural mug from
+`--seed` on that has a handle is rendered and labelled on the spot.
+
+Exit status: 0 on success, 1 if the dataset cannot be read or the picture
+written, 2 for a usage error.
 """
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
-from absl import app, flags
+from absl import app
 
 from jaxsc import atomic
+from jaxsc.cli import command
 
-_OUTPUT = flags.DEFINE_string("output", None, "PNG file to write")
-_SEED = flags.DEFINE_integer("seed", 1, "procedural mug seed")
-_AZIMUTH = flags.DEFINE_float(
-  "azimuth", 180.0, "camera azimuth from the handle, degrees (180: the "
-  "handle is behind the body)")
-_ELEVATION = flags.DEFINE_float("elevation", 25.0, "camera elevation, deg")
-_DATASET = flags.DEFINE_string("dataset", None,
-                               "draw a stored view of this dataset instead")
-_VIEW = flags.DEFINE_integer("view", None, "global view index (--dataset); "
-                             "default: the first view with a region")
+COMMAND = command.Command("figure", __doc__)
+_define = COMMAND.define
+_OUTPUT = COMMAND.output(text="PNG file to write", required=True)
+_SEED = COMMAND.seed("first procedural mug seed (the first mug from here "
+                     "with a handle is drawn)")
+_AZIMUTH = _define(
+  "float", "azimuth", 180.0, "camera azimuth from the handle, degrees (180: "
+  "the handle is behind the body)")
+_ELEVATION = _define("float", "elevation", 25.0, "camera elevation, deg")
+_DATASET = _define("string", "dataset", None,
+                   "draw a stored view of this dataset instead")
+_VIEW = _define("integer", "view", None, "global view index (--dataset); "
+                "default: the first view with a region", lower_bound=0)
 
 
 def _from_mug(seed: int, azimuth: float, elevation: float) -> dict:
   """Renders and labels one view of a procedural mug."""
   from jaxsc.data import queries, uncertain, views
-  from jaxsc.shapes import mugs
 
-  shape = mugs.make_mug(seed)
-  if shape.handle_mesh is None:
-    raise app.UsageError(f"--seed={seed}: this mug has no handle")
+  # Mug 0 has no handle: seeds 0 and 1 draw the same mug.
+  _, shape = command.mug_with_handle(seed)
   points, kinds = queries.sample_queries(
     shape.mesh, np.random.default_rng(0),
     queries.QueryConfig(num_surface=0))
@@ -61,9 +68,13 @@ def _from_dataset(root: str, index: int | None) -> dict:
   from jaxsc.geometry import cameras
 
   ds = dataset.Dataset(root)
+  count = ds.num_objects * ds.views_per_object
+  if index is not None and index >= count:
+    raise app.UsageError(f"--view={index}: {root} holds views "
+                         f"0..{count - 1}")
   if index is None:
-    index = next((i for i in range(ds.num_objects * ds.views_per_object)
-                  if ds.view(i).status == "ok"), None)
+    index = next((i for i in range(count) if ds.view(i).status == "ok"),
+                 None)
     if index is None:
       raise app.UsageError(f"--dataset={root}: no view has a region")
   view = ds.view(index)
@@ -131,29 +142,34 @@ def draw(scene: dict, path: str) -> None:
     plt.close(figure)
 
 
-def main(argv: list[str]) -> None:
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  if not _OUTPUT.value:
-    raise app.UsageError("--output is required")
+def main(argv: list[str]) -> int:
+  """Draws the picture (absl main); returns the exit status."""
+  del argv  # no positional arguments (the builder checks)
   if _DATASET.value:
     from jaxsc.data.dataset import DatasetError
     try:
       scene = _from_dataset(_DATASET.value, _VIEW.value)
     except DatasetError as e:
-      raise app.UsageError(str(e)) from e
+      print(f"error: --dataset: {e}", file=sys.stderr)
+      return 1
   else:
     scene = _from_mug(_SEED.value, _AZIMUTH.value, _ELEVATION.value)
+  say = (lambda *a: None) if COMMAND.quiet.value else print
   if scene["status"] != "ok":
-    print(f"note: this view has no uncertain region ({scene['status']})")
-  draw(scene, _OUTPUT.value)
-  print(f"wrote {_OUTPUT.value}")
+    say(f"note: this view has no uncertain region ({scene['status']})")
+  try:
+    draw(scene, _OUTPUT.value)
+  except OSError as err:
+    print(f"error: cannot write {_OUTPUT.value} ({err})", file=sys.stderr)
+    return 1
+  say(f"wrote {_OUTPUT.value}")
+  return 0
 
 
-def run(argv: list[str] | None = None) -> None:
-  """Entry point used by `jaxsc figure`."""
-  app.run(main, argv=argv)
+def run(argv: list[str]) -> None:
+  """Entry point used by `jaxsc.cli.main`."""
+  COMMAND.run(main, argv)
 
 
 if __name__ == "__main__":
-  run()
+  run([COMMAND.program] + sys.argv[1:])

@@ -1,8 +1,9 @@
-"""The `jaxsc` console script: `jaxsc COMMAND [--flags]`.
+"""The `jaxsc` console script: `jaxsc COMMAND [--flags]`, `jaxsc --version`.
 
-Each command is an absl app in its own module of `jaxsc.cli`; this module
-only picks the module and hands it the remaining arguments, so importing the
-package for one command never pays for the others.
+Each command is an absl app in its own module of `jaxsc.cli`, built by
+`jaxsc.cli.command`; this module only picks the module and hands it the
+remaining arguments, so importing the package for one command never pays
+for the others.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ COMMANDS = {
 
 
 def _usage() -> str:
-  lines = ["usage: jaxsc COMMAND [--flags]", "", "commands:"]
+  lines = ["usage: jaxsc COMMAND [--flags]    (jaxsc --version: the "
+           "version)", "", "commands:"]
   for name, (module, text) in COMMANDS.items():
     if importlib.util.find_spec(module) is not None:
       lines.append(f"  {name:<10} {text}")
@@ -38,9 +40,17 @@ def _usage() -> str:
 def run(argv: list[str] | None = None) -> None:
   """Entry point of the console script."""
   argv = list(sys.argv if argv is None else argv)
-  if len(argv) < 2 or argv[1] in ("-h", "--help", "help"):
+  if len(argv) < 2:
+    print(_usage(), file=sys.stderr)
+    sys.exit(2)
+  if argv[1] in ("-h", "--help", "help"):
     print(_usage())
-    sys.exit(0 if len(argv) >= 2 else 2)
+    sys.exit(0)
+  if argv[1] in ("-V", "--version"):
+    import jaxsc
+
+    print(f"jaxsc {jaxsc.__version__}")
+    sys.exit(0)
   name = argv[1]
   entry = COMMANDS.get(name)
   if entry is None or importlib.util.find_spec(entry[0]) is None:

@@ -30,25 +30,22 @@ import math
 import pathlib
 import sys
 
-from absl import app, flags
+from absl import app
 
 from jaxsc.cli import command
 from jaxsc.completion import methods
 
-# This command's own flags (see `jaxsc.cli.command`).
-FLAGS = flags.FlagValues()
-
-
-_define = command.definer(FLAGS)
-_DATA = command.define_split_flags(FLAGS, split="val",
-                                    quiet="errors and the result")
+COMMAND = command.Command("sweep", __doc__, quiet="errors and the result")
+_define = COMMAND.define
+_DATA = command.define_split_flags(COMMAND, split="val")
 _MODEL = _define("string", "model", None,
-                 "model .npz file (or a committed model name)")
+                 "model .npz file (or a committed model name)",
+                 required=True)
 _METHOD = _define("enum", "method", None, "method; default the model's own",
                   enum_values=list(methods.METHODS))
 _MAX_QUERIES = _define("integer", "max_queries", 20_000,
                        "labelled query points per view (a random subset); "
-                       "0 for all")
+                       "0 for all", lower_bound=0)
 _TAUS = _define("list", "taus", None,
                 "occupancy thresholds, comma-separated; default "
                 "0.05,0.10,...,0.95")
@@ -59,8 +56,6 @@ _TAUS_U = _define("list", "taus_u", None,
 _WRITE_MODEL = _define("bool", "write_model", False,
                        "store the best pair in the model's <model>.json")
 
-PROGRAM = "jaxsc sweep"
-
 
 def parse_thresholds(values: list[str] | None, name: str
                      ) -> tuple[float, ...] | None:
@@ -70,19 +65,12 @@ def parse_thresholds(values: list[str] | None, name: str
   try:
     out = tuple(float(v) for v in values)
   except ValueError:
-    raise app.UsageError(f"--{name}: not numbers: {values}",
-                         exitcode=2) from None
+    raise app.UsageError(f"--{name}: not numbers: {values}") from None
   if not out or not all(0.0 < v < 1.0 for v in out) or any(
       b <= a for a, b in itertools.pairwise(out)):
     raise app.UsageError(f"--{name}: need increasing thresholds in (0, 1), "
-                         f"got {values}", exitcode=2)
+                         f"got {values}")
   return out
-
-
-def _check_flags() -> None:
-  if _MODEL.value is None:
-    raise app.UsageError("give --model", exitcode=2)
-  command.check_split_flags(_DATA, [(_MAX_QUERIES, 0)])
 
 
 def _percent(value: float) -> str:
@@ -108,11 +96,8 @@ def report(result) -> dict:
   return out
 
 
-def sweep(argv_rest: list[str]) -> int:
+def sweep() -> int:
   """Runs the command; returns the exit status."""
-  if argv_rest:
-    raise app.UsageError(f"unexpected arguments {argv_rest}", exitcode=2)
-  _check_flags()
   taus = parse_thresholds(_TAUS.value, "taus")
   taus_u = parse_thresholds(_TAUS_U.value, "taus_u")
   from tqdm import tqdm
@@ -153,7 +138,7 @@ def sweep(argv_rest: list[str]) -> int:
       log(f"error: --dataset: {err}")
       return 1
     except ValueError as err:
-      raise app.UsageError(str(err), exitcode=2) from None
+      raise app.UsageError(str(err)) from None
   out = pathlib.Path(_DATA.output.value)
   thresholds.write_sweep_csv(out / "sweep.csv", result.sweep)
   thresholds.plot_sweep(out / "sweep.png", result.sweep)
@@ -190,14 +175,14 @@ def sweep(argv_rest: list[str]) -> int:
 
 def main(argv: list[str]) -> int:
   """Runs the command (absl main); returns the exit status."""
-  command.quiet_libraries()
-  return sweep(argv[1:])
+  del argv  # no positional arguments (the builder checks)
+  return sweep()
 
 
 def run(argv: list[str]) -> None:
   """Entry point used by `jaxsc.cli.main`."""
-  command.run(main, argv, FLAGS, __doc__)
+  COMMAND.run(main, argv)
 
 
 if __name__ == "__main__":
-  run([PROGRAM] + sys.argv[1:])
+  run([COMMAND.program] + sys.argv[1:])

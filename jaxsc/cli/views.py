@@ -1,14 +1,19 @@
 """`jaxsc views`: a picture of procedural mugs and one synthesized view.
 
-  jaxsc views --output=out/views.png --seed=0 --num_mugs=4
+  jaxsc views -o out/views.png --seed=0 --num_mugs=4
 
 The top row shows `num_mugs` procedural mugs in their canonical frame; the
 bottom row shows one random robot view of the first mug with a handle: the
 augmented point cloud over the posed mesh (world frame, table z = 0), the
 depth image, and the cloud in the gravity-aligned frame the network sees.
+
+Exit status: 0 on success, 1 if the picture cannot be written, 2 for a
+usage error.
 """
 
 from __future__ import annotations
+
+import sys
 
 import matplotlib
 
@@ -16,17 +21,19 @@ matplotlib.use("Agg")  # headless: must precede pyplot
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from absl import app, flags  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from jaxsc import atomic  # noqa: E402
+from jaxsc.cli import command  # noqa: E402
 from jaxsc.data import augment, views  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
 from jaxsc.shapes import mugs  # noqa: E402
 
-_OUTPUT = flags.DEFINE_string("output", "views.png", "PNG file to write.")
-_SEED = flags.DEFINE_integer("seed", 0, "First mug seed; also seeds the view.")
-_NUM_MUGS = flags.DEFINE_integer("num_mugs", 4, "Mugs in the top row (1-8).")
+COMMAND = command.Command("views", __doc__)
+_OUTPUT = COMMAND.output("views.png", "PNG file to write")
+_SEED = COMMAND.seed("first mug seed; also seeds the view")
+_NUM_MUGS = COMMAND.define("integer", "num_mugs", 4, "mugs in the top row",
+                           lower_bound=1, upper_bound=8)
 
 
 def _draw_mesh(ax, vertices: np.ndarray, faces: np.ndarray, alpha: float):
@@ -134,14 +141,23 @@ def write_figure(path: str, seed: int, num_mugs: int) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str]) -> None:
-  """Runs the command (absl main)."""
-  if len(argv) > 1:
-    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  write_figure(_OUTPUT.value, _SEED.value, _NUM_MUGS.value)
-  print(f"wrote {_OUTPUT.value}")
+def main(argv: list[str]) -> int:
+  """Draws the picture (absl main); returns the exit status."""
+  del argv  # no positional arguments (the builder checks)
+  try:
+    write_figure(_OUTPUT.value, _SEED.value, _NUM_MUGS.value)
+  except OSError as err:
+    print(f"error: cannot write {_OUTPUT.value} ({err})", file=sys.stderr)
+    return 1
+  if not COMMAND.quiet.value:
+    print(f"wrote {_OUTPUT.value}")
+  return 0
 
 
 def run(argv: list[str]) -> None:
   """Entry point used by `jaxsc.cli.main`."""
-  app.run(main, argv=argv)
+  COMMAND.run(main, argv)
+
+
+if __name__ == "__main__":
+  run([COMMAND.program] + sys.argv[1:])

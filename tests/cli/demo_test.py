@@ -12,7 +12,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
 
 import completion_helpers  # noqa: E402
 
-from jaxsc.cli import demo  # noqa: E402
+from jaxsc.cli import command, demo  # noqa: E402
 from jaxsc.completion import model as model_lib  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
 
@@ -56,7 +56,7 @@ def test_demo_needs_the_default_model(tmp_path, monkeypatch, capsys):
 
 
 def test_ground_truth_and_prediction_share_the_net_frame(model_path):
-  shape = demo.mug_with_handle(1)
+  _, shape = command.mug_with_handle(1)
   name, view, points = demo.synthesize(shape, 1)[0]
   assert name == "handle_hidden"
   result = model_lib.load_model(model_path).complete(
