@@ -41,9 +41,8 @@ def train(args) -> None:
   for name in cpu_vessels.CANDIDATES:
     log = open(runs / f"{name}.log", "a")  # noqa: SIM115
     procs[name] = subprocess.Popen(
-      [sys.executable, "-m", "jaxsc.cli.main", "train",
-       f"--config=cpu_vessels:candidate={name}",
-       f"--workdir={runs / name}", f"--config.data.directory={args.data}"],
+      [sys.executable, __file__, "one", f"--candidate={name}",
+       f"--runs={runs}", f"--data={args.data}"],
       stdout=log, stderr=subprocess.STDOUT, env=env)
   start = time.time()
   (runs / "started.json").write_text(json.dumps(
@@ -59,6 +58,18 @@ def train(args) -> None:
     p.wait()
 
 
+def one(args) -> None:
+  """Trains one candidate (what `train` starts per candidate)."""
+  from jaxsc.train import config as config_lib
+  from jaxsc.train import loop
+
+  config = config_lib.load_config(
+    f"cpu_vessels:candidate={args.candidate}",
+    {"data.directory": str(pathlib.Path(args.data).resolve())})
+  loop.train_and_evaluate(config, str(pathlib.Path(args.runs)
+                                      / args.candidate))
+
+
 def _records(path: pathlib.Path, split: str, until: float) -> list[dict]:
   out = []
   for line in path.read_text().splitlines():
@@ -71,20 +82,11 @@ def _records(path: pathlib.Path, split: str, until: float) -> list[dict]:
   return out
 
 
-def _group(rows, key):
-  from jaxsc.evaluation import views
-
-  groups = {}
-  for row in rows:
-    groups.setdefault(row[key], []).append(row)
-  return {k: views.mean_view_metrics(v) | {"views": len(v)}
-          for k, v in sorted(groups.items())}
-
-
 def report(args) -> None:
   """Scores each candidate's best export; writes markdown and JSON."""
   from jaxsc import completion
   from jaxsc.configs import cpu_vessels
+  from jaxsc.evaluation import report as report_lib
   from jaxsc.evaluation import views
 
   runs = pathlib.Path(args.runs)
@@ -104,8 +106,9 @@ def report(args) -> None:
         max_views=args.max_views, batch_size=4)
       scored[split_name] = {"all": views.mean_view_metrics(rows)
                             | {"views": len(rows)},
-                            "kind": _group(rows, "kind"),
-                            "handle_view": _group(rows, "handle_view")}
+                            "kind": report_lib.grouped_means(rows, "kind"),
+                            "handle_view": report_lib.grouped_means(
+                              rows, "handle_view")}
     results[name] = {
       "params": int(sum(v.size for v in _leaves(model.params))),
       "steps": max((r["step"] for r in train_log), default=0),
@@ -169,7 +172,8 @@ def _markdown(results, started, args) -> str:
 
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  parser.add_argument("command", choices=("train", "report"))
+  parser.add_argument("command", choices=("train", "one", "report"))
+  parser.add_argument("--candidate")
   parser.add_argument("--data", required=True)
   parser.add_argument("--stress")
   parser.add_argument("--runs", required=True)
@@ -177,7 +181,7 @@ def main() -> None:
   parser.add_argument("--max_views", type=int, default=120)
   parser.add_argument("--output", default="docs/ablation.md")
   args = parser.parse_args()
-  train(args) if args.command == "train" else report(args)
+  {"train": train, "one": one, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":

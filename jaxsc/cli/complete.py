@@ -42,11 +42,18 @@ _METHOD = _define("enum", "method", None,
                   "uncertain-region method; default trinary (or the "
                   "--model's own)",
                   enum_values=list(methods.METHODS))
+_POINT = _define("enum", "operating_point", None,
+                 "the model's tuned (tau, tau_u): safe (hidden handles "
+                 "covered at the least uncertain volume) or iou (the "
+                 "paper's maximum IoU); default safe where the model "
+                 "stores it, else iou",
+                 enum_values=["safe", "iou"])
 _THRESHOLD = _define("float", "threshold", None,
-                     "occupancy threshold tau; default: the model's tuned")
+                     "occupancy threshold tau; overrides the operating "
+                     "point's")
 _UNCERTAIN = _define("float", "uncertain_threshold", None,
-                     "uncertainty threshold tau_u; default: the model's "
-                     "tuned")
+                     "uncertainty threshold tau_u; overrides the operating "
+                     "point's")
 _RESOLUTION = _define("integer", "resolution", 128, "grid voxels per axis")
 _MULTIRES = _define("bool", "multires", True,
                     "evaluate densely only near surfaces (--nomultires: a "
@@ -202,7 +209,8 @@ def _settings_kwargs(cleanup) -> dict:
   return dict(method=_METHOD.value, threshold=_THRESHOLD.value,
               uncertain_threshold=_UNCERTAIN.value,
               resolution=_RESOLUTION.value, multires=_MULTIRES.value,
-              frame=_FRAME.value, cleanup=cleanup, seed=_SEED.value)
+              frame=_FRAME.value, cleanup=cleanup, seed=_SEED.value,
+              operating_point=_POINT.value)
 
 
 def _load_model(log):

@@ -36,7 +36,14 @@ _VIEWS = _define("integer", "views_per_object", 50,
                  "rendered views of each object", lower_bound=1)
 _MESH_DIR = _define(
   "string", "mesh_dir", None, "directory of OBJ/OFF/PLY/STL meshes; "
-  "default: procedural mugs")
+  "default: the procedural --family")
+_FAMILY = _define(
+  "enum", "family", "mugs", "procedural family: mugs (the committed "
+  "models' data) or vessels (mugs, jugs, cups, tumblers, bowls at their "
+  "own metric sizes)", enum_values=["mugs", "vessels"])
+_FAMILY_SPLIT = _define(
+  "enum", "family_split", "train", "vessels: the train ranges, or the "
+  "stress split drawn from outside them", enum_values=["train", "stress"])
 _UP = _define("enum", "up", "z", "up axis of the mesh files (ShapeNet: y)",
               enum_values=["x", "y", "z"])
 _SEED = COMMAND.seed("root seed of the dataset")
@@ -60,6 +67,7 @@ def _config() -> dataset.DatasetConfig:
   return dataset.DatasetConfig(
     num_objects=_NUM_OBJECTS.value, views_per_object=_VIEWS.value,
     seed=_SEED.value, mesh_dir=_MESH_DIR.value, up=_UP.value,
+    family=_FAMILY.value, family_split=_FAMILY_SPLIT.value,
     require_handle=_REQUIRE_HANDLE.value,
     queries=dataclasses.replace(queries.QueryConfig(),
                                 num_uniform=_NUM_QUERIES.value,

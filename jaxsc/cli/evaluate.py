@@ -160,7 +160,7 @@ def evaluate() -> int:
                      "threshold": settings.threshold,
                      "uncertain_threshold": settings.uncertain_threshold,
                      "views": len(column_rows)}
-  info = {"dataset": str(pathlib.Path(_DATA.dataset.value).resolve()),
+  info = {"dataset": _DATA.dataset.value,
           "protocol": protocol, "split": _DATA.split.value,
           "views": f"{num_views} of {total}",
           "mesh grid": f"{_RESOLUTION.value}^3"
@@ -171,11 +171,13 @@ def evaluate() -> int:
           + f", seed {_DATA.seed.value}"}
   out = pathlib.Path(_DATA.output.value)
   report.write_csv(out / "views.csv", rows)
+  coverage = report.coverage_markdown(rows)
   atomic.write_text(out / "summary.md", report.summary_markdown(
-    means, columns, info))
+    means, columns, info) + coverage)
   atomic.write_text(out / "summary.json", report.summary_json(
     means, columns, info))
   print(report.summary_table(means))
+  print(coverage)
   if not _DATA.quiet.value:
     log(f"wrote {out}/views.csv, summary.md, summary.json")
   return 0

@@ -9,14 +9,19 @@ occupied region at each tau and of the uncertain region at each
 validation views (its Fig. "hyper"): tau maximises the occupied IoU, then
 tau_u the uncertain IoU at that tau. For the gradient method the gradient of
 the logit (official code) and of the probability (paper) are both swept and
-the better kept.
+the better kept. It also picks the `safe` pair: of all pairs whose mean
+recall of hidden handles (the share of a hidden handle's volume inside the
+predicted occupied or uncertain region, on views whose handle the camera
+does not see) reaches --safe_recall, the one with the least uncertain
+volume; datasets without stored handles (mesh directories) have none.
 
 Writes OUT/sweep.csv (tau, tau_u, occupied_iou, uncertain_iou), OUT/sweep.png
 (IoU against threshold), OUT/sweep.json (the best pair), for the gradient
-method also OUT/sweep_gradient_of_{logit,prob}.csv, and prints the best
-pair. --write_model stores it in the model's sidecar `<model>.json` (keys
-threshold, uncertain_threshold, gradient_of), which `jaxsc.load_model`,
-`jaxsc complete` and `jaxsc evaluate` read.
+method also OUT/sweep_gradient_of_{logit,prob}.csv, and prints both
+pairs. --write_model stores them in the model's sidecar `<model>.json`
+(threshold, uncertain_threshold: the iou pair; operating_points: iou and
+safe; gradient_of), which `jaxsc.load_model`, `jaxsc complete
+--operating_point` and `jaxsc evaluate` read.
 
 Exit status: 0 on success, 1 if the model or the dataset cannot be read, 2
 for a usage error.
@@ -54,7 +59,11 @@ _TAUS_U = _define("list", "taus_u", None,
                   "method (trinary as --taus; gradient 0.005..0.4; dropout "
                   "and vae 0.01..0.4)")
 _WRITE_MODEL = _define("bool", "write_model", False,
-                       "store the best pair in the model's <model>.json")
+                       "store the iou and safe pairs in the model's "
+                       "<model>.json")
+_SAFE_RECALL = _define("float", "safe_recall", 0.95,
+                       "hidden-handle recall the safe pair must reach",
+                       lower_bound=0.0, upper_bound=1.0)
 
 
 def parse_thresholds(values: list[str] | None, name: str
@@ -88,6 +97,8 @@ def report(result) -> dict:
          "threshold": tau, "uncertain_threshold": finite(tau_u),
          "occupied_iou": finite(result.occupied_iou),
          "uncertain_iou": finite(result.uncertain_iou)}
+  if result.safe is not None:
+    out["safe"] = result.safe.to_json()
   if result.gradient_of is not None:
     out["gradient_of"] = result.gradient_of
     out["uncertain_iou_by_gradient_of"] = {
@@ -133,7 +144,8 @@ def sweep() -> int:
         max_views=_DATA.max_views.value,
         max_queries=_MAX_QUERIES.value or None,
         batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
-        seed=_DATA.seed.value, progress=bar.update)
+        seed=_DATA.seed.value, target=_SAFE_RECALL.value,
+        progress=bar.update)
     except DatasetError as err:
       log(f"error: --dataset: {err}")
       return 1
@@ -147,7 +159,9 @@ def sweep() -> int:
       thresholds.write_sweep_csv(out / f"sweep_gradient_of_{of}.csv",
                                  variant)
   summary = report(result)
-  tuned_on = {"dataset": str(pathlib.Path(_DATA.dataset.value).resolve()),
+  # The path as given: an absolute one would name this machine's folders
+  # in committed model files.
+  tuned_on = {"dataset": _DATA.dataset.value,
               "protocol": protocol, "split": _DATA.split.value}
   atomic.write_text(out / "sweep.json", json.dumps(
     {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
@@ -160,6 +174,14 @@ def sweep() -> int:
     print("gradient of " + ", ".join(
       f"{of}: uncertain IoU {_percent(math.nan if v is None else v)}"
       for of, v in by.items()) + f" -> gradient_of {result.gradient_of}")
+  if result.safe is not None:
+    safe = result.safe
+    print(f"safe: threshold {safe.threshold:.3g}, uncertain_threshold "
+          f"{safe.uncertain_threshold:.3g} (hidden-handle recall "
+          f"{_percent(safe.handle_recall)} on {safe.num_views} views, "
+          f"uncertain volume {safe.volume_ratio:.1f}x the handle's"
+          + ("" if safe.met else f"; target {_percent(safe.target)} not "
+             "reached") + ")")
   if _WRITE_MODEL.value:
     try:
       path = sweeps.store_thresholds(model, result, tuned_on)

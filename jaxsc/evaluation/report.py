@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from jaxsc import atomic
+from jaxsc.evaluation import metrics
 
 # (row label, metric key suffix, higher is better); all printed x100.
 _REGION_ROWS = (("IoU", "iou", True), ("F1", "f1", True),
@@ -156,3 +157,72 @@ def summary_json(means: Mapping[str, Mapping[str, float]],
                                  means[name].items()}}
     for name, column in columns.items()}}
   return json.dumps(data, indent=1) + "\n"
+
+
+# (header, metric key, format): the handle-coverage table's columns.
+_COVERAGE = (("occ IoU", "occupied/iou", "pct"),
+             ("unc IoU", "uncertain/iou", "pct"),
+             ("handle recall", "handle/recall", "pct"),
+             ("in mesh", "handle/recall_mesh", "pct"),
+             ("in region", "handle/recall_uncertain", "pct"),
+             ("unc vol / handle", "handle/volume_ratio", "x"),
+             ("unc vol / body", "handle/body_ratio", "x"))
+
+
+def grouped_means(rows: Sequence[Mapping], key: str
+                  ) -> dict[str, dict[str, float]]:
+  """Mean metrics ("region/name" keys) of rows grouped by `rows[key]`.
+
+  Args:
+    rows: per-view rows (`views.evaluate_views`), each with `key`.
+    key: e.g. "handle_view" or "kind".
+
+  Returns:
+    `{group: {metric: nanmean, "views": count}}`, groups sorted.
+  """
+  groups: dict[str, list] = {}
+  for row in rows:
+    groups.setdefault(str(row[key]), []).append(row)
+  out = {}
+  for name in sorted(groups):
+    means = metrics.mean_metrics([{k: v for k, v in r.items() if "/" in k}
+                                  for r in groups[name]])
+    out[name] = {**means, "views": len(groups[name])}
+  return out
+
+
+def coverage_markdown(rows: Sequence[Mapping]) -> str:
+  """Handle coverage by handle visibility and by shape kind, per column.
+
+  What a grasp planner that trusts mesh and uncertain region needs: on
+  views whose handle is hidden, how much of it lies inside either, and at
+  what uncertain volume; on handle-less objects, how much uncertain volume
+  is predicted anyway (relative to the body).
+
+  Args:
+    rows: per-view rows with a "column" key (`jaxsc evaluate`'s CSV rows).
+
+  Returns:
+    Markdown: one table per grouping.
+  """
+  lines = []
+  for key, title in (("handle_view", "handle"), ("kind", "shape kind")):
+    lines += ["", f"By {title} (percent; volumes as ratios):", "",
+              f"| column | {title} | views | "
+              + " | ".join(h for h, _, _ in _COVERAGE) + " |",
+              "|---|---|---|" + "---|" * len(_COVERAGE)]
+    columns = list(dict.fromkeys(r["column"] for r in rows))
+    for column in columns:
+      groups = grouped_means([r for r in rows if r["column"] == column], key)
+      for group, means in groups.items():
+        cells = [_format(means.get(k, math.nan), kind)
+                 for _, k, kind in _COVERAGE]
+        lines.append(f"| {column} | {group} | {means['views']} | "
+                     + " | ".join(cells) + " |")
+  return "\n".join(lines) + "\n"
+
+
+def _format(value: float, kind: str) -> str:
+  if math.isnan(value):
+    return "-"
+  return f"{100 * value:.1f}" if kind == "pct" else f"{value:.2f}"

@@ -1,9 +1,9 @@
 """Point-cloud files: PLY, PCD, XYZ, NPY and NPZ, read without pickle.
 
 Readers return `(n, 3)` float64 coordinates exactly as stored (any units,
-non-finite values kept: the caller decides what to drop). PLY and PCD are
-parsed here rather than through a mesh library so that a corrupt file gives
-a message about the file, not a stack trace from a parser: PLY ascii and
+non-finite values kept: the caller decides what to drop). PLY (here) and
+PCD (`io.pcd`) are parsed by jaxsc rather than a mesh library so that a
+corrupt file gives a message about the file, not a stack trace: PLY ascii and
 binary of either endianness (the `vertex` element's x, y, z); PCD `ascii`,
 `binary` and `binary_compressed` (LZF). NPY and NPZ are opened with
 `allow_pickle=False`, so a file can never run code.
@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import os
 import pathlib
-import struct
 import zipfile
 
 import numpy as np
 
 from jaxsc import atomic
+from jaxsc.io import headers, pcd
 from jaxsc.io.errors import InputError
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz")
@@ -35,8 +35,6 @@ _PLY_TYPES = {
 }
 _PLY_FORMATS = {"ascii": None, "binary_little_endian": "<",
                 "binary_big_endian": ">"}
-# A header longer than this is not a header: the file is not PLY/PCD text.
-_MAX_HEADER = 1 << 16
 
 
 def read_cloud(path: str | os.PathLike) -> np.ndarray:
@@ -54,38 +52,13 @@ def read_cloud(path: str | os.PathLike) -> np.ndarray:
   """
   path = pathlib.Path(path)
   suffix = path.suffix.lower()
-  readers = {".ply": read_ply, ".pcd": read_pcd, ".xyz": read_xyz,
+  readers = {".ply": read_ply, ".pcd": pcd.read_pcd, ".xyz": read_xyz,
              ".npy": _read_array_cloud, ".npz": _read_array_cloud}
   if suffix not in readers:
     raise InputError(path, f"unknown point-cloud format {suffix!r}; "
                      f"expected one of {CLOUD_SUFFIXES + ARRAY_SUFFIXES}")
-  _check_file(path)
+  headers.check_file(path)
   return readers[suffix](path)
-
-
-def _check_file(path: pathlib.Path) -> None:
-  if not path.exists():
-    raise InputError(path, "no such file")
-  if not path.is_file():
-    raise InputError(path, "not a regular file")
-
-
-def _split_header(path: pathlib.Path, data: bytes, end: bytes
-                  ) -> tuple[list[str], int]:
-  """Header lines up to and including the line starting with `end`."""
-  lines, offset = [], 0
-  while True:
-    newline = data.find(b"\n", offset)
-    if newline < 0 or newline > _MAX_HEADER:
-      raise InputError(path, f"corrupt header: no {end.decode()!r} line")
-    try:
-      line = data[offset:newline].decode("ascii").strip()
-    except UnicodeDecodeError:
-      raise InputError(path, "corrupt header: not ASCII text") from None
-    offset = newline + 1
-    lines.append(line)
-    if line.split()[:1] == [end.decode()]:
-      return lines, offset
 
 
 # ---------------------------------------------------------------- PLY
@@ -103,7 +76,7 @@ def _ply_elements(path, lines):
     if words[0] == "format" and len(words) >= 2:
       fmt = words[1]
     elif words[0] == "element" and len(words) == 3:
-      elements.append((words[1], _count(path, words[2]), []))
+      elements.append((words[1], headers.parse_count(path, words[2]), []))
     elif words[0] == "property" and elements:
       if words[1] == "list":
         elements[-1][2].append((words[-1], None))
@@ -116,16 +89,6 @@ def _ply_elements(path, lines):
   if fmt not in _PLY_FORMATS:
     raise InputError(path, f"unknown PLY format {fmt!r}")
   return fmt, elements
-
-
-def _count(path, text: str) -> int:
-  try:
-    value = int(text)
-  except ValueError:
-    value = -1
-  if value < 0:
-    raise InputError(path, f"corrupt header: bad element count {text!r}")
-  return value
 
 
 def read_ply(path: str | os.PathLike) -> np.ndarray:
@@ -141,7 +104,7 @@ def read_ply(path: str | os.PathLike) -> np.ndarray:
   data = path.read_bytes()
   if data.split(b"\n", 1)[0].strip() != b"ply":
     raise InputError(path, "not a PLY file (first line is not 'ply')")
-  lines, offset = _split_header(path, data, b"end_header")
+  lines, offset = headers.split_header(path, data, b"end_header")
   fmt, elements = _ply_elements(path, lines)
   names = [e[0] for e in elements]
   if "vertex" not in names:
@@ -169,7 +132,7 @@ def _ply_ascii(path, body: bytes, before, count, columns) -> np.ndarray:
   if len(rows) < count:
     raise InputError(path, f"truncated PLY: {count} vertices declared, "
                      f"{len(rows)} found")
-  return _text_columns(path, rows, columns)
+  return headers.text_columns(path, rows, columns)
 
 
 def _ply_binary(path, data, offset, endian, before, count, props
@@ -186,182 +149,6 @@ def _ply_binary(path, data, offset, endian, before, count, props
                      f"file holds {(len(data) - offset) // dtype.itemsize}")
   rows = np.frombuffer(data, dtype, count=count, offset=offset)
   return np.stack([rows[a].astype(np.float64) for a in "xyz"], axis=-1)
-
-
-def _text_columns(path, rows, columns) -> np.ndarray:
-  """Columns of whitespace-separated numeric text rows, `(n, 3)` float64."""
-  if not rows:
-    return np.zeros((0, 3))
-  try:
-    values = np.loadtxt(rows, dtype=np.float64, usecols=columns, ndmin=2,
-                        comments=None)
-  except ValueError as err:
-    raise InputError(path, f"corrupt numeric data ({_first_line(err)})"
-                     ) from None
-  return values.reshape(-1, 3)
-
-
-def _first_line(err: Exception) -> str:
-  text = str(err).strip().splitlines()
-  return text[0] if text else type(err).__name__
-
-
-# ---------------------------------------------------------------- PCD
-
-
-def _pcd_header(path, lines) -> dict[str, list[str]]:
-  header = {}
-  for line in lines:
-    words = line.split()
-    if not words or words[0].startswith("#"):
-      continue
-    header[words[0].upper()] = words[1:]
-  for key in ("FIELDS", "SIZE", "TYPE", "DATA"):
-    if key not in header:
-      raise InputError(path, f"corrupt PCD header: no {key} line")
-  return header
-
-
-def _pcd_dtype(path, header) -> tuple[np.dtype, list[str]]:
-  """Row dtype of a PCD file (one sub-array per field) and field names."""
-  fields, sizes, types = header["FIELDS"], header["SIZE"], header["TYPE"]
-  counts = header.get("COUNT", ["1"] * len(fields))
-  if not len(fields) == len(sizes) == len(types) == len(counts):
-    raise InputError(path, "corrupt PCD header: FIELDS, SIZE, TYPE and "
-                     "COUNT differ in length")
-  names, columns = [], []
-  for i, (field, size, kind, count) in enumerate(
-      zip(fields, sizes, types, counts, strict=True)):
-    if kind not in ("F", "I", "U") or size not in ("1", "2", "4", "8"):
-      raise InputError(path, f"corrupt PCD header: field {field!r} has "
-                       f"TYPE {kind} SIZE {size}")
-    code = {"F": "f", "I": "i", "U": "u"}[kind] + size
-    # Padding fields may all be called "_"; numpy needs unique names.
-    name = field if field not in names else f"{field}__{i}"
-    names.append(name)
-    columns.append((name, "<" + code, (_count(path, count),)))
-  if not {"x", "y", "z"} <= set(names):
-    raise InputError(path, f"PCD file lacks x, y, z fields (has {fields})")
-  return np.dtype(columns), names
-
-
-def read_pcd(path: str | os.PathLike) -> np.ndarray:
-  """Reads the x, y, z fields of a PCD file.
-
-  Args:
-    path: a PCD file with DATA ascii, binary or binary_compressed (LZF).
-
-  Returns:
-    `(n, 3)` float64 coordinates (the first element of each field).
-  """
-  path = pathlib.Path(path)
-  data = path.read_bytes()
-  lines, offset = _split_header(path, data, b"DATA")
-  header = _pcd_header(path, lines)
-  dtype, names = _pcd_dtype(path, header)
-  count = _pcd_points(path, header)
-  kind = header["DATA"][0].lower() if header["DATA"] else ""
-  if kind == "ascii":
-    # Each field spans `count` columns; x, y, z take their first.
-    starts = np.cumsum([0] + [dtype[n].shape[0] for n in names])
-    columns = [int(starts[names.index(a)]) for a in "xyz"]
-    rows = [r for r in data[offset:].decode("ascii", "replace").splitlines()
-            if r.strip()]
-    if len(rows) < count:
-      raise InputError(path, f"truncated PCD: {count} points declared, "
-                       f"{len(rows)} found")
-    return _text_columns(path, rows[:count], columns)
-  if kind == "binary":
-    held = (len(data) - offset) // dtype.itemsize
-    if held < count:
-      raise InputError(path, f"truncated PCD: {count} points declared, "
-                       f"the file holds {held}")
-    rows = np.frombuffer(data, dtype, count=count, offset=offset)
-    return np.stack([rows[a][:, 0].astype(np.float64) for a in "xyz"], -1)
-  if kind == "binary_compressed":
-    return _pcd_compressed(path, data[offset:], dtype, names, count)
-  raise InputError(path, f"unknown PCD DATA kind {kind!r}")
-
-
-def _pcd_points(path, header) -> int:
-  if "POINTS" in header and header["POINTS"]:
-    return _count(path, header["POINTS"][0])
-  width = _count(path, (header.get("WIDTH") or ["-1"])[0])
-  height = _count(path, (header.get("HEIGHT") or ["1"])[0])
-  return width * height
-
-
-def _pcd_compressed(path, body: bytes, dtype, names, count) -> np.ndarray:
-  """binary_compressed: two uint32 sizes, then LZF of the field columns."""
-  if len(body) < 8:
-    raise InputError(path, "truncated PCD: no compressed block")
-  compressed, raw = struct.unpack("<II", body[:8])
-  if raw != count * dtype.itemsize or len(body) - 8 < compressed:
-    raise InputError(path, "corrupt PCD: compressed block sizes do not "
-                     "match the header")
-  try:
-    plain = lzf_decompress(body[8:8 + compressed], raw)
-  except ValueError as err:
-    raise InputError(path, f"corrupt PCD: {err}") from None
-  # The columns are stored field after field (struct of arrays).
-  out, start = {}, 0
-  for name in names:
-    field = dtype[name]
-    stop = start + count * field.itemsize
-    out[name] = np.frombuffer(plain[start:stop], field.base).reshape(
-      count, -1)
-    start = stop
-  return np.stack([out[a][:, 0].astype(np.float64) for a in "xyz"], -1)
-
-
-def lzf_decompress(data: bytes, size: int) -> bytes:
-  """Decompresses LZF (liblzf's format, as PCD's binary_compressed uses).
-
-  Args:
-    data: the compressed bytes.
-    size: the exact decompressed size.
-
-  Returns:
-    `size` bytes.
-
-  Raises:
-    ValueError: if the stream is corrupt or decompresses to another size.
-  """
-  out = bytearray(size)
-  i = o = 0
-  n = len(data)
-  while i < n:
-    ctrl = data[i]
-    i += 1
-    if ctrl < 32:  # a literal run of ctrl + 1 bytes
-      length = ctrl + 1
-      if i + length > n or o + length > size:
-        raise ValueError("LZF literal runs past the end")
-      out[o:o + length] = data[i:i + length]
-      i, o = i + length, o + length
-      continue
-    length = ctrl >> 5
-    if length == 7:
-      if i >= n:
-        raise ValueError("LZF back-reference truncated")
-      length += data[i]
-      i += 1
-    if i >= n:
-      raise ValueError("LZF back-reference truncated")
-    ref = o - ((ctrl & 0x1F) << 8) - data[i] - 1
-    i += 1
-    length += 2
-    if ref < 0 or o + length > size:
-      raise ValueError("LZF back-reference out of range")
-    # A reference may overlap its own output (a repeated pattern); copy in
-    # steps no longer than the distance so each step reads finished bytes.
-    while length:
-      step = min(length, o - ref)
-      out[o:o + step] = out[ref:ref + step]
-      o, ref, length = o + step, ref + step, length - step
-  if o != size:
-    raise ValueError(f"LZF stream decompresses to {o} bytes, expected {size}")
-  return bytes(out)
 
 
 # ---------------------------------------------------------------- XYZ, NPY
@@ -386,7 +173,7 @@ def read_xyz(path: str | os.PathLike) -> np.ndarray:
   if rows and len(rows[0].split()) < 3:
     raise InputError(path, f"XYZ rows need at least 3 columns, the first "
                      f"has {len(rows[0].split())}")
-  return _text_columns(path, rows, (0, 1, 2))
+  return headers.text_columns(path, rows, (0, 1, 2))
 
 
 def read_array(path: str | os.PathLike, keys: tuple[str, ...] = ()
@@ -402,7 +189,7 @@ def read_array(path: str | os.PathLike, keys: tuple[str, ...] = ()
     `(array, key)`: the array and its NPZ member name (None for NPY).
   """
   path = pathlib.Path(path)
-  _check_file(path)
+  headers.check_file(path)
   try:
     data = np.load(path, allow_pickle=False)
     if isinstance(data, np.ndarray):
@@ -412,7 +199,7 @@ def read_array(path: str | os.PathLike, keys: tuple[str, ...] = ()
   except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:
     if isinstance(err, InputError):
       raise
-    message = _first_line(err)
+    message = headers.first_line(err)
     if "pickle" in message.lower():
       message = "it holds Python objects, which are never unpickled"
     raise InputError(path, f"corrupt or unsupported array file ({message})"

@@ -117,3 +117,21 @@ def test_vessel_datasets_store_the_handle_part(tmp_path):
     assert record.handle.any()
     handled += 1
   assert handled
+
+
+def test_coverage_tables_group_by_handle_and_kind():
+  from jaxsc.evaluation import report
+
+  rows = [{"column": "c", "handle_view": "hidden", "kind": "mug",
+           "handle/recall": 1.0, "occupied/iou": 0.5},
+          {"column": "c", "handle_view": "hidden", "kind": "jug",
+           "handle/recall": 0.5, "occupied/iou": 0.7},
+          {"column": "c", "handle_view": "none", "kind": "cup",
+           "handle/recall": float("nan"), "occupied/iou": 0.9}]
+  groups = report.grouped_means(rows, "handle_view")
+  assert groups["hidden"]["handle/recall"] == 0.75
+  assert groups["hidden"]["views"] == 2
+  assert np.isnan(groups["none"]["handle/recall"])
+  text = report.coverage_markdown(rows)
+  assert "| c | hidden | 2 | 60.0 | - | 75.0 |" in text
+  assert "| c | cup | 1 | 90.0 |" in text

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxsc.io import clouds
+from jaxsc.io import clouds, pcd
 from jaxsc.io.errors import InputError
 
 
@@ -83,17 +83,17 @@ def test_binary_compressed_pcd(tmp_path, points):
 def test_lzf_back_references_overlap():
   # "abc" literal, then a 6-byte back-reference 3 bytes back: "abcabcabc".
   stream = bytes([2]) + b"abc" + bytes([(6 - 2) << 5, 2])
-  assert clouds.lzf_decompress(stream, 9) == b"abcabcabc"
+  assert pcd.lzf_decompress(stream, 9) == b"abcabcabc"
   # Long form: length 7 + 3 + 2 = 12 copies of "a".
   stream = bytes([0]) + b"a" + bytes([7 << 5, 3, 0])
-  assert clouds.lzf_decompress(stream, 13) == b"a" * 13
+  assert pcd.lzf_decompress(stream, 13) == b"a" * 13
 
 
 @pytest.mark.parametrize("stream", [bytes([5]) + b"ab",
                                     bytes([0]) + b"a" + bytes([1 << 5, 9])])
 def test_lzf_rejects_corrupt_streams(stream):
   with pytest.raises(ValueError, match="LZF"):
-    clouds.lzf_decompress(stream, 4)
+    pcd.lzf_decompress(stream, 4)
 
 
 def test_xyz_with_commas_comments_and_extra_columns(tmp_path):
