@@ -96,3 +96,44 @@ def write_text(path: str | os.PathLike, text: str, *,
                sync: bool = False) -> None:
   """Writes UTF-8 `text` to `path` atomically (see `write_bytes`)."""
   write_bytes(path, text.encode(), sync=sync)
+
+
+@contextlib.contextmanager
+def replacing_folder(path: str | os.PathLike) -> Iterator[pathlib.Path]:
+  """Yields a new empty folder that becomes `path` when the block ends.
+
+  The files go into `.<name>.<random>.tmpdir` beside `path`; on success the
+  folder is renamed onto `path` (an existing `path` is first renamed aside,
+  then deleted), so a reader sees the old folder, the new one, or none,
+  never some files of each. On an exception the temporary folder is
+  deleted and `path` is left as it was.
+
+  Args:
+    path: the folder to create or replace.
+  """
+  import shutil
+
+  path = pathlib.Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  for _ in range(_ATTEMPTS):
+    token = secrets.token_hex(_RANDOM_BYTES)
+    tmp = path.parent / f".{path.name}.{token}.tmpdir"
+    try:
+      tmp.mkdir()  # mode 0o777 less the umask, as any new folder
+      break
+    except FileExistsError:
+      continue
+  else:
+    raise FileExistsError(f"no free temporary folder name beside {path}")
+  try:
+    yield tmp
+  except BaseException:
+    shutil.rmtree(tmp, ignore_errors=True)
+    raise
+  old = None
+  if path.exists():
+    old = path.parent / f".{path.name}.{secrets.token_hex(_RANDOM_BYTES)}.old"
+    os.rename(path, old)
+  os.rename(tmp, path)
+  if old is not None:
+    shutil.rmtree(old, ignore_errors=True)

@@ -51,3 +51,20 @@ def test_files_get_the_mode_of_a_new_file(tmp_path, umask, mask, file_mode,
   assert os.stat(path).st_mode & 0o777 == file_mode
   assert os.stat(tmp_path / "made" / "a.npz").st_mode & 0o777 == file_mode
   assert os.stat(path.parent).st_mode & 0o777 == dir_mode
+
+
+def test_a_folder_is_replaced_as_a_whole(tmp_path):
+  target = tmp_path / "view"
+  target.mkdir()
+  (target / "old.txt").write_text("old")
+  with pytest.raises(RuntimeError):
+    with atomic.replacing_folder(target) as tmp:
+      (tmp / "mesh.ply").write_text("new")
+      raise RuntimeError("killed half way")
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["view"]
+  assert [p.name for p in target.iterdir()] == ["old.txt"]
+  with atomic.replacing_folder(target) as tmp:
+    (tmp / "mesh.ply").write_text("new")
+    assert not (target / "mesh.ply").exists()
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["view"]
+  assert [p.name for p in target.iterdir()] == ["mesh.ply"]

@@ -129,12 +129,18 @@ def expand_inputs(args: list[str]) -> list[pathlib.Path]:
 
 
 def output_names(paths: list[pathlib.Path]) -> list[str]:
-  """One folder name per input: its stem, numbered where stems repeat."""
-  seen, names = {}, []
-  for path in paths:
-    stem = path.stem
-    seen[stem] = seen.get(stem, 0) + 1
-    names.append(stem if seen[stem] == 1 else f"{stem}_{seen[stem]}")
+  """One distinct folder name per input: its stem, numbered where stems
+  repeat, skipping numbers another input's stem already is (`a.ply a.pcd
+  a_2.ply` give `a a_3 a_2`, never one folder for two results)."""
+  stems = [path.stem for path in paths]
+  reserved, taken, names = set(stems), set(), []
+  for stem in stems:
+    name, number = stem, 1
+    while name in taken or (number > 1 and name in reserved):
+      number += 1
+      name = f"{stem}_{number}"
+    taken.add(name)
+    names.append(name)
   return names
 
 

@@ -127,6 +127,13 @@ def sweep() -> int:
   except InputError as err:
     log(f"error: {err}")
     return 1
+  from jaxsc.completion import model as model_lib
+
+  if _WRITE_MODEL.value and model.path.parent == model_lib.ASSET_DIR.resolve():
+    # Writing there would change every user's defaults of this install.
+    raise app.UsageError(
+      f"--write_model: {model.path} is a model of the installed package; "
+      f"copy it (and its .json) elsewhere and sweep the copy")
   found = command.split_views(_DATA, log)
   if found is None:
     return 1
@@ -150,7 +157,10 @@ def sweep() -> int:
       log(f"error: --dataset: {err}")
       return 1
     except ValueError as err:
-      raise app.UsageError(str(err)) from None
+      # The flags were checked before the run: this is the data's or the
+      # model's problem, not a usage error.
+      log(f"error: {err}")
+      return 1
   out = pathlib.Path(_DATA.output.value)
   thresholds.write_sweep_csv(out / "sweep.csv", result.sweep)
   thresholds.plot_sweep(out / "sweep.png", result.sweep)

@@ -75,11 +75,15 @@ def read_metadata(path: pathlib.Path) -> dict:
     return data
   run_config = path.parent / "config.json"
   if run_config.is_file():
+    # A run's config is the only record of the input size: a corrupt one
+    # must not silently fall back to a default size.
     try:
       data = json.loads(run_config.read_text())
       return {"num_points": int(data["data"]["num_points"])}
-    except (ValueError, KeyError, TypeError):
-      pass
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+      raise InputError(run_config, f"corrupt training-run config: no "
+                       f"data.num_points ({type(err).__name__}: {err})"
+                       ) from None
   return {}
 
 
@@ -159,10 +163,13 @@ class Model:
     self.arch = str(self.config.get("arch"))
     self.num_classes = self.functions.num_classes
     self.padding = self.functions.padding
-    self.num_points = int(self.metadata.get("num_points", DEFAULT_NUM_POINTS))
-    if self.num_points < 1:
-      raise InputError(self.path, f"num_points must be >= 1, got "
-                       f"{self.num_points}")
+    self.num_points = self._integer("num_points", DEFAULT_NUM_POINTS, 1)
+    self.num_samples = self._integer("num_samples", 20, 2)
+    self.gradient_of = self.metadata.get("gradient_of", "logit")
+    if self.gradient_of not in methods.GRADIENT_OF:
+      raise InputError(self.path.with_suffix(".json"), (
+        f"gradient_of must be one of {methods.GRADIENT_OF}, got "
+        f"{self.gradient_of!r}"))
     self.default_method = methods.default_method(self.arch, self.num_classes)
     self._digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
     self._fields = {}
@@ -267,6 +274,15 @@ class Model:
                        f"operating point {name!r}: {err}") from None
     return name, pair
 
+  def _integer(self, key: str, default: int, least: int) -> int:
+    """An integer of the sidecar, at least `least`, or a one-line error."""
+    value = self.metadata.get(key, default)
+    if (isinstance(value, bool) or not isinstance(value, int)
+        or value < least):
+      raise InputError(self.path.with_suffix(".json"),
+                       f"{key} must be an integer >= {least}, got {value!r}")
+    return value
+
   def _number(self, key: str, default: float) -> float:
     """A number of the sidecar, with a one-line error naming the file."""
     value = self.metadata.get(key, default)
@@ -281,8 +297,7 @@ class Model:
     if key not in self._fields:
       self._fields[key] = methods.region_fields(
         self.functions, *key,
-        num_samples=int(self.metadata.get("num_samples", 20)),
-        gradient_of=str(self.metadata.get("gradient_of", "logit")))
+        num_samples=self.num_samples, gradient_of=self.gradient_of)
     return self._fields[key]
 
   def complete(self, points=None, *, depth=None, intrinsics=None, mask=None,

@@ -12,16 +12,13 @@ from __future__ import annotations
 import os
 import pathlib
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # headless: must precede pyplot
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from jaxsc import atomic  # noqa: E402
-from jaxsc.geometry import cameras  # noqa: E402
-from jaxsc.meshing import marching  # noqa: E402
+from jaxsc import atomic
+from jaxsc.geometry import cameras
+from jaxsc.meshing import marching
 from jaxsc.render import raycast
 
 # (title, azimuth about z from +x, elevation), degrees, net frame: the
@@ -108,7 +105,11 @@ def write_preview(path: str | os.PathLike, result) -> None:
     renderers.append(raycast.Renderer(marching.transform_mesh(mesh, to_net))
                      if len(mesh.faces) else None)
   points = cameras.apply_transform(to_net, np.asarray(result.points))
-  fig, axes = plt.subplots(1, len(VIEWS), figsize=(3.3 * len(VIEWS), 3.6))
+  # The object API with its own Agg canvas: headless, and the caller's
+  # pyplot backend is left alone.
+  fig = Figure(figsize=(3.3 * len(VIEWS), 3.6))
+  FigureCanvasAgg(fig)
+  axes = fig.subplots(1, len(VIEWS))
   for ax, (title, azimuth, elevation) in zip(axes, VIEWS, strict=True):
     image, uv = draw(*renderers, points, azimuth, elevation)
     ax.imshow(image, interpolation="nearest")
@@ -120,8 +121,5 @@ def write_preview(path: str | os.PathLike, result) -> None:
   fig.suptitle(f"{result.name}: {result.method}, occupied (grey), uncertain "
                "(red), input (blue)", fontsize=9)
   fig.tight_layout()
-  try:
-    with atomic.replacing(path) as tmp:
-      fig.savefig(tmp, dpi=100, format="png")
-  finally:
-    plt.close(fig)
+  with atomic.replacing(path) as tmp:
+    fig.savefig(tmp, dpi=100, format="png")

@@ -150,31 +150,33 @@ class CompletionResult:
 
   def save(self, folder: str | os.PathLike, *, preview: bool = True
            ) -> list[pathlib.Path]:
-    """Writes the files of the module docstring into `folder`.
+    """Writes the files of the module docstring as the folder `folder`.
+
+    The folder is written as a whole (`atomic.replacing_folder`): a reader
+    sees every file of this result, or the folder as it was before, never
+    new meshes beside an old `result.json`.
 
     Args:
-      folder: output folder, created if needed.
+      folder: output folder, created or replaced.
       preview: also draw `preview.png` (about a second).
 
     Returns:
       The paths written.
     """
     folder = pathlib.Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    export.write_mesh(folder / "mesh.ply", self.occupied_mesh)
-    export.write_mesh(folder / "uncertain.ply", self.uncertain_mesh)
-    export.write_scene(folder / "scene.glb", self.occupied_mesh,
-                       self.uncertain_mesh, self.points)
-    written = [folder / name for name in FILES[:3]]
-    if preview:
-      from jaxsc.completion import preview as preview_lib
+    names = list(FILES[:3]) + (["preview.png"] if preview else [])
+    with atomic.replacing_folder(folder) as tmp:
+      export.write_mesh(tmp / "mesh.ply", self.occupied_mesh)
+      export.write_mesh(tmp / "uncertain.ply", self.uncertain_mesh)
+      export.write_scene(tmp / "scene.glb", self.occupied_mesh,
+                         self.uncertain_mesh, self.points)
+      if preview:
+        from jaxsc.completion import preview as preview_lib
 
-      preview_lib.write_preview(folder / "preview.png", self)
-      written.append(folder / "preview.png")
-    text = json.dumps(self.summary(), indent=1)
-    atomic.write_bytes(folder / "result.json", text.encode())
-    written.append(folder / "result.json")
-    return written
+        preview_lib.write_preview(tmp / "preview.png", self)
+      text = json.dumps(self.summary(), indent=1)
+      atomic.write_bytes(tmp / "result.json", text.encode())
+    return [folder / name for name in names + ["result.json"]]
 
 
 def versions() -> dict[str, str]:

@@ -109,14 +109,14 @@ def collect_outputs(model: completion.Model, root: str, *,
   settings = model.settings(method=method, seed=seed)
   method = settings.method
   if gradient_of is None:
-    gradient_of = str(model.metadata.get("gradient_of", "logit"))
+    gradient_of = model.gradient_of
   if gradient_of not in methods.GRADIENT_OF:
     raise ValueError(f"gradient_of must be one of {methods.GRADIENT_OF}, got "
                      f"{gradient_of!r}")
   fields = methods.region_fields(
     model.functions, method, settings.threshold,
     settings.uncertain_threshold,
-    num_samples=int(model.metadata.get("num_samples", 20)),
+    num_samples=model.num_samples,
     gradient_of=gradient_of)
   config = views.pipeline_config(model, augment=augment, seed=seed)
   description = methods.get(method)

@@ -2,6 +2,7 @@
 
 import json
 import os
+import pathlib
 import sys
 
 import jax
@@ -229,3 +230,13 @@ def test_vector_flag_joining():
     "--extrinsic", "pose.json"]
   assert complete.split_values("1,2 3") == ["1", "2", "3"]
   assert complete.split_values("k.json") == ["k.json"]
+
+
+def test_output_names_never_collide():
+  from jaxsc.cli import complete
+
+  paths = [pathlib.Path(p) for p in ("a.ply", "a.pcd", "a_2.ply", "b.ply",
+                                     "x/a.npy")]
+  names = complete.output_names(paths)
+  assert names == ["a", "a_3", "a_2", "b", "a_4"]
+  assert len(set(names)) == len(names)

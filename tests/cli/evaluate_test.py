@@ -13,6 +13,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
 import completion_helpers  # noqa: E402
 
 from jaxsc.cli import evaluate, main, sweep  # noqa: E402
+from jaxsc.completion import model as model_lib  # noqa: E402
 from jaxsc.data import generation, queries  # noqa: E402
 from jaxsc.data.dataset import DatasetConfig  # noqa: E402
 
@@ -167,3 +168,15 @@ def test_commands_are_dispatched(capsys):
       main.run(["jaxsc", name, "--help"])
     assert exit_.value.code == 0
     assert f"jaxsc {name}" in capsys.readouterr().out
+
+
+def test_sweep_refuses_to_rewrite_the_installed_models(root, tmp_path,
+                                                       capsys):
+  sidecar = model_lib.ASSET_DIR / "trinary.json"
+  before = sidecar.read_bytes()
+  code = _run(sweep, "--model=trinary", f"--dataset={root}", "--split=val",
+              f"--output={tmp_path / 'out'}", "--write_model")
+  assert code == 2
+  err = capsys.readouterr().err
+  assert "installed package" in err and "Traceback" not in err
+  assert sidecar.read_bytes() == before

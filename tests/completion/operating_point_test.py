@@ -76,3 +76,23 @@ def test_the_safe_point_widens_the_region_and_is_recorded(tmp_path):
   assert (safe.labels == 2).sum() > (iou.labels == 2).sum()
   assert safe.summary()["thresholds"]["operating_point"] == "safe"
   assert iou.summary()["thresholds"]["uncertain_threshold"] == 0.2
+
+
+@pytest.mark.parametrize("sidecar,match", [
+  ({"num_points": None}, "num_points must be an integer >= 1, got None"),
+  ({"num_points": "3000"}, "num_points must be an integer"),
+  ({"num_samples": 1}, "num_samples must be an integer >= 2"),
+  ({"gradient_of": "entropy"}, "gradient_of must be one of"),
+  ({"threshold": "high"}, "threshold must be a number")])
+def test_bad_sidecar_values_name_the_file(tmp_path, sidecar, match):
+  with pytest.raises(InputError, match=match) as err:
+    _model(tmp_path, **sidecar).settings(operating_point="iou")
+  assert "m.json" in str(err.value)
+
+
+def test_a_corrupt_run_config_is_an_error_not_a_default(tmp_path):
+  path = tmp_path / "model_best.npz"
+  shutil.copy(model_lib.ASSET_DIR / "trinary.npz", path)
+  (tmp_path / "config.json").write_text('{"data": {"num_points": ')
+  with pytest.raises(InputError, match="corrupt training-run config"):
+    model_lib.load_model(path)

@@ -1,0 +1,38 @@
+"""The repository as committed: no absolute path of the machine that made it."""
+
+import pathlib
+import re
+import subprocess
+import sys
+
+_ROOT = pathlib.Path(__file__).resolve().parents[1]
+# Absolute folders of a build machine or a user's home; /tmp is left to
+# examples in help texts.
+_MACHINE_PATH = re.compile(r"(?<![\w.~-])/(work|root|home|Users|opt|mnt)/")
+
+
+def test_no_committed_file_names_a_machine_path():
+  files = subprocess.run(["git", "ls-files"], cwd=_ROOT, check=True,
+                         capture_output=True, text=True).stdout.split()
+  if not files:  # not a git checkout (an sdist): nothing to check
+    return
+  offenders = []
+  for name in files:
+    path = _ROOT / name
+    if path.suffix in (".png", ".npz", ".glb") or not path.is_file():
+      continue
+    if path == pathlib.Path(__file__).resolve():
+      continue
+    text = path.read_text(errors="replace")
+    offenders += [f"{name}:{n}" for n, line in enumerate(text.splitlines(), 1)
+                  if _MACHINE_PATH.search(line)]
+  assert not offenders, offenders
+
+
+def test_importing_the_preview_leaves_the_matplotlib_backend_alone():
+  code = ("import matplotlib; matplotlib.use('svg');"
+          "import jaxsc.completion.preview;"
+          "print(matplotlib.get_backend())")
+  out = subprocess.run([sys.executable, "-c", code], cwd=_ROOT, check=True,
+                       capture_output=True, text=True).stdout.strip()
+  assert out == "svg"
