@@ -98,6 +98,10 @@ _BATCH_SIZE = COMMAND.batch_size(
   "views per batch (a last, shorter batch is padded to it)")
 _SEED = COMMAND.seed("seed of resampling and sampling")
 _PREVIEW = _define("bool", "preview", True, "draw preview.png")
+_SKIP = _define("bool", "skip_existing", False,
+                "skip inputs whose OUT/<name>/result.json exists (a result "
+                "folder is written whole, so that file means it is "
+                "complete): rerun a killed batch to finish the rest")
 
 
 def split_values(text: str | None) -> list[str] | None:
@@ -172,6 +176,28 @@ def _cleanup(unit_scale: float):
     raise app.UsageError(str(err)) from None
 
 
+def _remove_stale(out: pathlib.Path) -> None:
+  """Deletes the temporary folders a killed run left in `out` (the
+  `.<name>.<random>.tmpdir` of `atomic.replacing_folder`): one run writes
+  an output folder at a time."""
+  import re
+  import shutil
+
+  if not out.is_dir():
+    return
+  for path in out.iterdir():
+    if path.is_dir() and re.fullmatch(r"\..+\.[0-9a-f]{12}\.(tmpdir|old)",
+                                      path.name):
+      shutil.rmtree(path, ignore_errors=True)
+
+
+def _stderr(line: str) -> None:
+  """One line on stderr, on its own line while a progress bar runs."""
+  from tqdm import tqdm
+
+  tqdm.write(line, file=sys.stderr)
+
+
 class _Log:
   """Messages on stderr; progress and summaries unless --quiet."""
 
@@ -179,36 +205,40 @@ class _Log:
     self.quiet = quiet
 
   def error(self, text: str) -> None:
-    print(f"error: {text}", file=sys.stderr)
+    _stderr(f"error: {text}")
 
   def warning(self, source: str, text: str) -> None:
     if not self.quiet:
-      print(f"warning: {source}: {text}", file=sys.stderr)
+      _stderr(f"warning: {source}: {text}")
 
   def info(self, text: str) -> None:
     if not self.quiet:
       print(text)
 
 
-def _load_captures(paths, log):
-  """Captures of the inputs, or their InputErrors, and the load times."""
+def _captures(paths, names, log, counts):
+  """Loads the inputs one by one (a batch ahead of the model, no more),
+  reporting bad ones and skipping complete outputs; yields
+  `(name, load seconds, capture)`."""
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
-  mask = _MASK.value
-  out, seconds = [], []
-  for path in paths:
+  out = pathlib.Path(_OUTPUT.value)
+  for path, name in zip(paths, names, strict=True):
+    if _SKIP.value and (out / name / "result.json").is_file():
+      counts["skipped"] += 1
+      continue
     start = time.perf_counter()
     try:
-      out.append(capture.load_capture(
+      loaded = capture.load_capture(
         path, units=_UNITS.value, intrinsics=split_values(_INTRINSICS.value),
-        mask=mask, camera_to_world=split_values(_EXTRINSIC.value),
-        gravity=split_values(_GRAVITY.value)))
+        mask=_MASK.value, camera_to_world=split_values(_EXTRINSIC.value),
+        gravity=split_values(_GRAVITY.value))
     except InputError as err:
       log.error(str(err))
-      out.append(err)
-    seconds.append(time.perf_counter() - start)
-  return out, seconds
+      counts["failed"] += 1
+      continue
+    yield name, time.perf_counter() - start, loaded
 
 
 def _settings_kwargs(cleanup) -> dict:
@@ -232,37 +262,29 @@ def _load_model(log):
     return None
 
 
-def _save(results, names, load_seconds, log) -> int:
-  """Writes each result; returns the number of failed inputs."""
+def _save(result, name: str, seconds: float, log) -> bool:
+  """Writes one result folder; False (after saying why) if it failed."""
   from jaxsc.io.errors import InputError
 
-  failed = 0
-  for result, name, seconds in zip(results, names, load_seconds,
-                                   strict=True):
-    if isinstance(result, InputError):
-      log.error(str(result))
-      failed += 1
-      continue
-    if result is None:  # the input failed to load; already reported
-      failed += 1
-      continue
-    result.timings["load"] = seconds
-    for text in result.warnings:
-      log.warning(result.source, text)
-    folder = pathlib.Path(_OUTPUT.value) / name
-    start = time.perf_counter()
-    try:
-      result.save(folder, preview=_PREVIEW.value)
-    except OSError as err:
-      log.error(f"{result.source}: cannot write {folder} ({err})")
-      failed += 1
-      continue
-    volumes = result.volumes
-    log.info(f"{result.source}: occupied {volumes['occupied']:.4g} "
-             f"{result.units}^3, uncertain {volumes['uncertain']:.4g} "
-             f"{result.units}^3 -> {folder}/ "
-             f"({time.perf_counter() - start:.1f} s to write)")
-  return failed
+  if isinstance(result, InputError):
+    log.error(str(result))
+    return False
+  result.timings["load"] = seconds
+  for text in result.warnings:
+    log.warning(result.source, text)
+  folder = pathlib.Path(_OUTPUT.value) / name
+  start = time.perf_counter()
+  try:
+    result.save(folder, preview=_PREVIEW.value)
+  except OSError as err:
+    log.error(f"{result.source}: cannot write {folder} ({err})")
+    return False
+  volumes = result.volumes
+  log.info(f"{result.source}: occupied {volumes['occupied']:.4g} "
+           f"{result.units}^3, uncertain {volumes['uncertain']:.4g} "
+           f"{result.units}^3 -> {folder}/ "
+           f"({time.perf_counter() - start:.1f} s to write)")
+  return True
 
 
 def complete_files(args: list[str]) -> int:
@@ -291,30 +313,34 @@ def complete_files(args: list[str]) -> int:
     return 1
   except ValueError as err:
     raise app.UsageError(str(err)) from None
-  captures, load_seconds = _load_captures(paths, log)
-  ready = [c for c in captures if not isinstance(c, Exception)]
-  log.info(f"completing {len(ready)} of {len(paths)} input(s) with "
-           f"{model.id} ({kwargs['method'] or model.default_method})")
-  results = _complete(model, ready, kwargs, log)
-  merged = iter(results)
-  ordered = [None if isinstance(c, Exception) else next(merged)
-             for c in captures]
-  failed = _save(ordered, output_names(paths), load_seconds, log)
-  log.info(f"done: {len(paths) - failed} of {len(paths)} input(s) "
-           f"completed")
-  return 0 if failed == 0 else 1
-
-
-def _complete(model, captures, kwargs, log) -> list:
-  if not captures:
-    return []
+  _remove_stale(pathlib.Path(_OUTPUT.value))
+  log.info(f"completing {len(paths)} input(s) with {model.id} "
+           f"({kwargs['method'] or model.default_method})")
+  counts = {"failed": 0, "skipped": 0, "done": 0}
+  loaded = []  # (name, seconds) of each capture handed to the model
   from tqdm import tqdm
 
-  with tqdm(total=len(captures), unit="view", file=sys.stderr,
-            disable=log.quiet or len(captures) < 2) as bar:
-    return model.complete_many(captures, batch_size=_BATCH_SIZE.value,
-                               return_errors=True, progress=bar.update,
-                               **kwargs)
+  def inputs():
+    for name, seconds, item in _captures(paths, output_names(paths), log,
+                                         counts):
+      loaded.append((name, seconds))
+      yield item
+
+  # Each view is written as soon as its batch is done: memory holds one
+  # batch, and a crash loses only the views not yet written.
+  with tqdm(total=len(paths), unit="view", file=sys.stderr,
+            disable=log.quiet or len(paths) < 2) as bar:
+    for index, result in model.iter_complete(
+        inputs(), batch_size=_BATCH_SIZE.value, return_errors=True,
+        **kwargs):
+      name, seconds = loaded[index]
+      counts["done" if _save(result, name, seconds, log) else "failed"] += 1
+      bar.update(1)
+  skipped = (f", {counts['skipped']} skipped (complete output there)"
+             if counts["skipped"] else "")
+  log.info(f"done: {counts['done']} of {len(paths)} input(s) "
+           f"completed{skipped}")
+  return 0 if counts["failed"] == 0 else 1
 
 
 def main(argv: list[str]) -> int:

@@ -29,7 +29,7 @@ import hashlib
 import json
 import pathlib
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -329,13 +329,15 @@ class Model:
                               **options)[0]
 
   def complete_many(self, inputs: Sequence, *, units: str = "m",
-                    batch_size: int = 8, return_errors: bool = False,
+                    batch_size: int = 4, return_errors: bool = False,
                     progress: Callable[[int], None] | None = None,
                     **options) -> list:
     """Completes many views, `batch_size` at a time through one program.
 
     Every batch has the same shapes (clouds padded to `num_points`, the
     last batch padded with copies), so a call compiles each field once.
+    For many views, `iter_complete` streams the results instead of holding
+    them all.
 
     Args:
       inputs: `Capture`s or mappings of `complete`'s keyword arguments.
@@ -349,32 +351,61 @@ class Model:
     Returns:
       One `CompletionResult` (or `InputError`) per input, in order.
     """
+    out = [None] * len(inputs)
+    for index, result in self.iter_complete(
+        inputs, units=units, batch_size=batch_size,
+        return_errors=return_errors, **options):
+      out[index] = result
+      if progress is not None:
+        progress(1)
+    return out
+
+  def iter_complete(self, inputs: Iterable, *, units: str = "m",
+                    batch_size: int = 4, return_errors: bool = False,
+                    **options) -> Iterator[tuple[int, object]]:
+    """Completes views as they come, yielding each result when its batch
+    is done: memory holds one batch, however many inputs there are.
+
+    Args:
+      inputs: an iterable (a generator is fine: it is read one batch ahead
+        at most) of `Capture`s or mappings of `complete`'s arguments.
+      units: the unit of mapping inputs.
+      batch_size: views per compiled call.
+      return_errors: yield a failing view's `InputError` instead of
+        raising it.
+      **options: `Model.settings` keyword arguments.
+
+    Yields:
+      `(index, CompletionResult or InputError)`, `index` the input's
+      position; an input that fails to prepare comes out at once, the
+      others when their batch is done (so not always in order).
+    """
     if not isinstance(batch_size, int) or batch_size < 1:
       raise ValueError(f"batch_size must be a positive integer, got "
                        f"{batch_size!r}")
     settings = self.settings(**options)
-    out, ready = [None] * len(inputs), []
+    batch = []
     for index, item in enumerate(inputs):
       # A generator per view: a view's subsample and RANSAC do not depend
       # on its place in the batch.
       rng = np.random.default_rng(settings.seed)
       try:
-        ready.append((index, prepare_view(to_capture(item, units),
+        batch.append((index, prepare_view(to_capture(item, units),
                                           settings, self.num_points, rng)))
       except InputError as err:
         if not return_errors:
           raise
-        out[index] = err
-        if progress is not None:
-          progress(1)
-    for start in range(0, len(ready), batch_size):
-      batch = ready[start:start + batch_size]
-      results = self._run([view for _, view in batch], settings, batch_size)
-      for (index, _), result in zip(batch, results, strict=True):
-        out[index] = result
-      if progress is not None:
-        progress(len(batch))
-    return out
+        yield index, err
+      if len(batch) == batch_size:
+        yield from self._emit(batch, settings, batch_size)
+        batch = []
+    if batch:
+      yield from self._emit(batch, settings, batch_size)
+
+  def _emit(self, batch, settings: Settings, batch_size: int):
+    results = self._run([view for _, view in batch], settings, batch_size)
+    for (index, _), result in zip(batch, results, strict=True):
+      yield index, result
 
   def _run(self, views: list[PreparedView], settings: Settings,
            batch_size: int) -> list[CompletionResult]:

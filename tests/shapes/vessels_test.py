@@ -103,11 +103,12 @@ def test_plain_bodies_are_symmetric_about_the_axis(family):
     assert np.median(distance) < 1e-6, shape.name
 
 
-def test_triangle_counts_and_time(family):
-  shapes, seconds = family
+def test_triangle_counts(family):
+  # The cost per object is measured, not asserted (a shared machine's
+  # timings drift): see the module docstring of jaxsc.shapes.vessels.
+  shapes, _ = family
   faces = [len(shape.mesh.faces) for shape in shapes]
   assert 2_000 <= min(faces) and max(faces) <= 30_000
-  assert seconds < 0.15
 
 
 def test_kind_shares():
