@@ -80,3 +80,19 @@ def mug_view():
 def table_view(mug_view):
   """A mug on a table, handle hidden; shared, so read it, never write it."""
   return mug_view(with_table=True)[1]
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+  """Two procedural mugs x 4 views, every view handle-hidden, 4000 uniform
+  queries each; read-only (evaluation and sweep tests share it)."""
+  from jaxsc.data import generation, queries
+  from jaxsc.data.dataset import DatasetConfig
+
+  config = DatasetConfig(
+    num_objects=2, views_per_object=4, seed=5, hidden_fraction=1.0,
+    view_split=(0.5, 0.25, 0.25),
+    queries=queries.QueryConfig(num_uniform=4000, num_surface=0))
+  path = str(tmp_path_factory.mktemp("data"))
+  generation.write_dataset(path, config, workers=1, progress=False)
+  return path

@@ -14,22 +14,14 @@ import completion_helpers  # noqa: E402
 
 from jaxsc.cli import evaluate, main, sweep  # noqa: E402
 from jaxsc.completion import model as model_lib  # noqa: E402
-from jaxsc.data import generation, queries  # noqa: E402
-from jaxsc.data.dataset import DatasetConfig  # noqa: E402
 
-_DATA = DatasetConfig(
-  num_objects=2, views_per_object=4, seed=5, hidden_fraction=1.0,
-  view_split=(0.5, 0.25, 0.25),
-  queries=queries.QueryConfig(num_uniform=3000, num_surface=0))
 FAST = ["--resolution=32", "--chamfer_samples=2000", "--batch_size=2",
         "--quiet"]
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
-  path = str(tmp_path_factory.mktemp("data"))
-  generation.write_dataset(path, _DATA, workers=1, progress=False)
-  return path
+def root(small_dataset):
+  return small_dataset
 
 
 @pytest.fixture(scope="module")

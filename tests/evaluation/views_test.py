@@ -16,25 +16,18 @@ import scipy.spatial
 import jaxsc
 from jaxsc import completion
 from jaxsc.completion import methods
-from jaxsc.data import generation, pipeline, queries
-from jaxsc.data.dataset import DatasetConfig
+from jaxsc.data import pipeline
 from jaxsc.evaluation import metrics, sweeps, views
 from jaxsc.meshing import marching
 from jaxsc.types import PointCloud
 from jaxsc.uncertainty import rules
 
 RES = 32
-_DATA = DatasetConfig(
-  num_objects=2, views_per_object=4, seed=5, hidden_fraction=1.0,
-  view_split=(0.5, 0.25, 0.25),
-  queries=queries.QueryConfig(num_uniform=4000, num_surface=0))
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
-  path = str(tmp_path_factory.mktemp("data"))
-  generation.write_dataset(path, _DATA, workers=1, progress=False)
-  return path
+def root(small_dataset):
+  return small_dataset
 
 
 @pytest.fixture(scope="module")
