@@ -99,10 +99,13 @@ def report(args) -> None:
     train_log = _records(work / "metrics.jsonl", "train", until)
     model = completion.load_model(work / "model_best.npz")
     scored = {}
-    for split_name, root, split in (("val", args.data, "val"),
-                                    ("stress", args.stress, "test")):
+    # The stress objects are never trained on: any of their views will
+    # do, and the novel-view train split spreads over all of them.
+    for split_name, root, protocol, split in (
+        ("val", args.data, "instance", "val"),
+        ("stress", args.stress, "view", "train")):
       rows = views.evaluate_views(
-        model, root, protocol="instance", split=split, chamfer=False,
+        model, root, protocol=protocol, split=split, chamfer=False,
         max_views=args.max_views, batch_size=4)
       scored[split_name] = {"all": views.mean_view_metrics(rows)
                             | {"views": len(rows)},
@@ -113,7 +116,7 @@ def report(args) -> None:
       "params": int(sum(v.size for v in _leaves(model.params))),
       "steps": max((r["step"] for r in train_log), default=0),
       "val_curve": [(r["step"], round(r["time"] - started["start"]),
-                     r.get("occupied_iou", r.get("iou"))) for r in val_log],
+                     r.get("iou_occupied")) for r in val_log],
       **scored}
   pathlib.Path(args.output).with_suffix(".json").write_text(
     json.dumps(results, indent=1, default=float) + "\n")
