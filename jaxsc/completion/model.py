@@ -68,7 +68,9 @@ def read_metadata(path: pathlib.Path) -> dict:
   if side.is_file():
     try:
       data = json.loads(side.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+    # ValueError: also a number of over 4300 digits; RecursionError: deep
+    # nesting ("[[[[...").
+    except (ValueError, RecursionError) as err:
       raise InputError(side, f"corrupt model metadata ({err})") from None
     if not isinstance(data, dict):
       raise InputError(side, "model metadata must be a JSON object")
@@ -79,8 +81,12 @@ def read_metadata(path: pathlib.Path) -> dict:
     # must not silently fall back to a default size.
     try:
       data = json.loads(run_config.read_text())
-      return {"num_points": int(data["data"]["num_points"])}
-    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+      num_points = int(data["data"]["num_points"])
+      if num_points < 1:  # checked here, where the file is known
+        raise ValueError(f"num_points {num_points} < 1")
+      return {"num_points": num_points}
+    except (ValueError, KeyError, TypeError, OverflowError,
+            RecursionError) as err:
       raise InputError(run_config, f"corrupt training-run config: no "
                        f"data.num_points ({type(err).__name__}: {err})"
                        ) from None
@@ -242,7 +248,7 @@ class Model:
       try:
         points[str(name)] = (float(pair["threshold"]),
                              float(pair["uncertain_threshold"]))
-      except (KeyError, TypeError, ValueError):
+      except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError(self.path.with_suffix(".json"), (
           f"operating point {name!r} needs numbers threshold and "
           f"uncertain_threshold, got {pair!r}")) from None
@@ -286,10 +292,13 @@ class Model:
   def _number(self, key: str, default: float) -> float:
     """A number of the sidecar, with a one-line error naming the file."""
     value = self.metadata.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    try:
+      if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(key)
+      return float(value)  # OverflowError: JSON integers are unbounded
+    except (TypeError, OverflowError):
       raise InputError(self.path.with_suffix(".json"),
-                       f"{key} must be a number, got {value!r}")
-    return float(value)
+                       f"{key} must be a number, got {value!r}") from None
 
   def fields(self, settings: Settings) -> methods.RegionFields:
     """The jitted fields of a method, built once per thresholds."""

@@ -22,6 +22,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import reprlib
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -34,11 +35,20 @@ from jaxsc.io.errors import InputError
 _RIGID_TOLERANCE = 1e-3
 
 
+def _flat(spec, source: str) -> np.ndarray:
+  """`spec` as a flat object array (ragged nesting is no list of numbers)."""
+  try:
+    return np.ravel(np.asarray(spec, dtype=object))
+  except ValueError:
+    raise InputError(source, f"expected numbers, got {reprlib.repr(spec)}"
+                     ) from None
+
+
 def _numbers(values, source: str) -> np.ndarray:
   """Floats from a sequence of numbers or numeric strings."""
   try:
     out = np.asarray([float(v) for v in values], np.float64)
-  except (TypeError, ValueError):
+  except (TypeError, ValueError, OverflowError):
     raise InputError(source, f"expected numbers, got {list(values)!r}"
                      ) from None
   if not np.isfinite(out).all():
@@ -68,13 +78,14 @@ def _load_file(path, source: str):
   if path.suffix.lower() == ".json":
     try:
       return json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+    # ValueError: also a number of over 4300 digits; RecursionError: deep
+    # nesting ("[[[[...").
+    except (ValueError, RecursionError) as err:
       raise InputError(path, f"corrupt JSON ({err})") from None
   if path.suffix.lower() == ".npy":
-    try:
-      return np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as err:
-      raise InputError(path, f"corrupt NPY ({err})") from None
+    from jaxsc.io import clouds
+
+    return clouds.read_array(path)[0]
   try:
     return np.asarray(path.read_text().replace(",", " ").split())
   except UnicodeDecodeError:
@@ -107,8 +118,9 @@ def parse_intrinsics(spec, width: int, height: int,
     loaded = _load_file(path, source)
     if isinstance(loaded, Mapping):
       return _from_mapping(loaded, width, height, os.fspath(path))
-    return parse_intrinsics(np.ravel(loaded), width, height, os.fspath(path))
-  values = _numbers(np.ravel(np.asarray(spec, dtype=object)), source)
+    return parse_intrinsics(_flat(loaded, os.fspath(path)), width, height,
+                            os.fspath(path))
+  values = _numbers(_flat(spec, source), source)
   if values.size == 4:
     return _resized(*values, width, height, source, None)
   if values.size == 9:
@@ -129,11 +141,11 @@ def _from_mapping(spec: Mapping, width, height, source) -> cameras.Intrinsics:
   if "width" in spec or "height" in spec:
     try:
       size = (int(spec["width"]), int(spec["height"]))
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
       raise InputError(source, "intrinsics need both width and height, as "
                        "integers") from None
   if "K" in spec:
-    K = _numbers(np.ravel(spec["K"]), source)  # noqa: N806
+    K = _numbers(_flat(spec["K"], source), source)  # noqa: N806
     if K.size != 9:
       raise InputError(source, f"K must have 9 numbers, got {K.size}")
     K = K.reshape(3, 3)  # noqa: N806
@@ -155,6 +167,8 @@ def _resized(fx, fy, cx, cy, width, height, source, size
   if not (fx > 0 and fy > 0):
     raise InputError(source, f"focal lengths must be > 0, got fx={fx}, "
                      f"fy={fy}")
+  if width < 1 or height < 1:
+    raise InputError(source, f"the depth image is empty ({width}x{height})")
   return cameras.Intrinsics(fx=float(fx), fy=float(fy), cx=float(cx),
                             cy=float(cy), width=int(width),
                             height=int(height))
@@ -174,14 +188,20 @@ def parse_pose(spec, source: str = "--extrinsic") -> np.ndarray:
   Returns:
     `(4, 4)` float64 rigid transform; its translation in the input's units.
   """
+  if not isinstance(spec, Mapping) and _is_path(spec):
+    path = spec if isinstance(spec, str | os.PathLike) else spec[0]
+    return _pose_values(_load_file(path, source), os.fspath(path))
+  return _pose_values(spec, source)
+
+
+def _pose_values(spec, source: str) -> np.ndarray:
+  """A pose from numbers or `{"camera_to_world": numbers}`, never a path:
+  a file naming another file (or itself) is not a pose."""
   if isinstance(spec, Mapping):
     if "camera_to_world" not in spec:
       raise InputError(source, "JSON has no 'camera_to_world' key")
-    return parse_pose(spec["camera_to_world"], source)
-  if _is_path(spec):
-    path = spec if isinstance(spec, str | os.PathLike) else spec[0]
-    return parse_pose(_load_file(path, source), os.fspath(path))
-  values = _numbers(np.ravel(np.asarray(spec, dtype=object)), source)
+    spec = spec["camera_to_world"]
+  values = _numbers(_flat(spec, source), source)
   if values.size not in (12, 16):
     raise InputError(source, f"expected 16 numbers (4x4), 12 (3x4) or a "
                      f"file, got {values.size} numbers")
@@ -214,7 +234,7 @@ def parse_gravity(spec, source: str = "--gravity") -> np.ndarray:
   Returns:
     `(3,)` float64 unit vector.
   """
-  values = _numbers(np.ravel(np.asarray(spec, dtype=object)), source)
+  values = _numbers(_flat(spec, source), source)
   if values.size != 3:
     raise InputError(source, f"expected 3 numbers (gravity in camera "
                      f"coordinates), got {values.size}")
@@ -274,7 +294,7 @@ def read_sidecar(input_path: str | os.PathLike) -> Sidecar | None:
                      "cx, cy, width, height")
   pose = data.get("camera_to_world")
   if pose is not None:
-    pose = parse_pose(pose, os.fspath(path))
+    pose = _pose_values(pose, os.fspath(path))
   mask = data.get("mask")
   if mask is not None:
     if not isinstance(mask, str):

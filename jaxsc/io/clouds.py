@@ -14,9 +14,13 @@ and rename, so a crash never leaves a partial file.
 
 from __future__ import annotations
 
+import lzma
+import math
 import os
 import pathlib
+import tokenize
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -26,6 +30,20 @@ from jaxsc.io.errors import InputError
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz")
 ARRAY_SUFFIXES = (".npy", ".npz")
+
+# An NPZ member larger than this is no cloud, depth image or mask: refused
+# before it is decompressed. (An NPY's array is bounded by the file's size.)
+MAX_ARRAY_BYTES = 1 << 30
+# Deflate expands at most 1032:1; a member claiming more is a zip bomb.
+_MAX_EXPANSION = 1100
+# numpy's own limit (np.load's max_header_size).
+_MAX_NPY_HEADER = 10000
+# What a corrupt file raises: zlib.error and LZMAError are no OSError,
+# RuntimeError covers encrypted and unknown-compression members, and numpy
+# parses an NPY header with `tokenize` (TokenError on unbalanced brackets).
+_ARRAY_ERRORS = (ValueError, OSError, EOFError, RuntimeError,
+                 zipfile.BadZipFile, zlib.error, lzma.LZMAError,
+                 tokenize.TokenError)
 
 _PLY_TYPES = {
   "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -77,7 +95,7 @@ def _ply_elements(path, lines):
       fmt = words[1]
     elif words[0] == "element" and len(words) == 3:
       elements.append((words[1], headers.parse_count(path, words[2]), []))
-    elif words[0] == "property" and elements:
+    elif words[0] == "property" and elements and len(words) >= 3:
       if words[1] == "list":
         elements[-1][2].append((words[-1], None))
       elif len(words) == 3 and words[1] in _PLY_TYPES:
@@ -88,6 +106,10 @@ def _ply_elements(path, lines):
       raise InputError(path, f"corrupt PLY header line {line!r}")
   if fmt not in _PLY_FORMATS:
     raise InputError(path, f"unknown PLY format {fmt!r}")
+  for name, _, props in elements:
+    if len({p for p, _ in props}) < len(props):
+      raise InputError(path, f"corrupt PLY header: element {name!r} "
+                       "repeats a property name")
   return fmt, elements
 
 
@@ -191,12 +213,16 @@ def read_array(path: str | os.PathLike, keys: tuple[str, ...] = ()
   path = pathlib.Path(path)
   headers.check_file(path)
   try:
+    with open(path, "rb") as f:
+      if f.read(6) == np.lib.format.MAGIC_PREFIX:
+        f.seek(0)
+        check_npy_header(f, path.stat().st_size)
     data = np.load(path, allow_pickle=False)
     if isinstance(data, np.ndarray):
       return data, None
     with data:
       return _pick(path, data, keys)
-  except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:
+  except _ARRAY_ERRORS as err:
     if isinstance(err, InputError):
       raise
     message = headers.first_line(err)
@@ -206,15 +232,69 @@ def read_array(path: str | os.PathLike, keys: tuple[str, ...] = ()
                      ) from None
 
 
+def check_npy_header(f, size: int) -> None:
+  """Reads an NPY header, refusing an array that `size` bytes cannot hold.
+
+  numpy allocates the header's shape before reading the data, so a
+  few-byte file claiming `(10**12, 3)` would otherwise exhaust memory; it
+  also reads a 2.0 header's declared length (up to 4 GiB) before its
+  10000-byte limit applies.
+
+  Args:
+    f: a binary file object at the start of the NPY data.
+    size: the NPY data's size in bytes (file or archive member).
+
+  Raises:
+    ValueError: if the header is corrupt, holds objects, or claims more
+      than `size` bytes.
+  """
+  version = np.lib.format.read_magic(f)
+  if version not in ((1, 0), (2, 0), (3, 0)):
+    raise ValueError(f"unsupported NPY version {version}")
+  if version != (1, 0):
+    start = f.tell()
+    length = int.from_bytes(f.read(4), "little")
+    if length > _MAX_NPY_HEADER:
+      raise ValueError(f"NPY header of {length} bytes")
+    f.seek(start)
+  # 3.0 differs from 2.0 only in the header's text encoding (utf-8), which
+  # changes no size.
+  read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+          else np.lib.format.read_array_header_2_0)
+  shape, _, dtype = read(f, max_header_size=_MAX_NPY_HEADER)
+  if dtype.hasobject:
+    raise ValueError("Object arrays hold pickles")
+  need = math.prod(shape) * dtype.itemsize
+  if need > size - f.tell():
+    raise ValueError(f"the header declares a {dtype} array of shape {shape}"
+                     f" ({need} bytes), the data holds {size - f.tell()}")
+
+
 def _pick(path, data, keys) -> tuple[np.ndarray, str]:
   files = list(data.files)
   for key in keys:
     if key in files:
-      return np.asarray(data[key]), key
+      return _member(path, data, key), key
   if len(files) != 1:
     raise InputError(path, f"NPZ holds {files}; name the array one of "
                      f"{list(keys)} or store only one")
-  return np.asarray(data[files[0]]), files[0]
+  return _member(path, data, files[0]), files[0]
+
+
+def _member(path, data, key: str) -> np.ndarray:
+  """`data[key]`, its declared sizes checked before anything is inflated."""
+  name = key if key in data.zip.namelist() else key + ".npy"
+  info = data.zip.getinfo(name)
+  if (info.file_size > MAX_ARRAY_BYTES
+      or info.file_size > _MAX_EXPANSION * info.compress_size + 4096):
+    raise InputError(path, f"NPZ member {name!r} claims {info.file_size} "
+                     f"bytes from {info.compress_size} compressed: refused "
+                     f"(a zip bomb, or over {MAX_ARRAY_BYTES} bytes)")
+  with data.zip.open(name) as member:
+    if member.read(6) == np.lib.format.MAGIC_PREFIX:
+      member.seek(0)
+      check_npy_header(member, info.file_size)
+  return np.asarray(data[key])
 
 
 def _read_array_cloud(path: pathlib.Path) -> np.ndarray:

@@ -23,6 +23,9 @@ MASK_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".npy")
 
 # PIL modes of single-channel 16-bit (or wider integer) images.
 _DEEP_MODES = ("I;16", "I;16L", "I;16B", "I;16N", "I")
+# More pixels than any depth sensor (8192 x 8192): a small file declaring
+# more is refused before decoding allocates it (PIL only refuses 2**27.4).
+MAX_PIXELS = 1 << 26
 
 
 def _open_image(path: pathlib.Path):
@@ -32,9 +35,15 @@ def _open_image(path: pathlib.Path):
     raise InputError(path, "no such file")
   try:
     image = Image.open(path)
-    image.load()
-  except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+    pixels = image.width * image.height
+    if pixels <= MAX_PIXELS:
+      image.load()
+  except (UnidentifiedImageError, OSError, SyntaxError, ValueError,
+          Image.DecompressionBombError) as err:
     raise InputError(path, f"corrupt or unreadable image ({err})") from None
+  if pixels > MAX_PIXELS:
+    raise InputError(path, f"the image claims {image.width}x{image.height} "
+                     f"pixels, more than {MAX_PIXELS}")
   return image
 
 
@@ -119,9 +128,9 @@ def read_mask(path: str | os.PathLike, shape: tuple[int, int]) -> np.ndarray:
     image = _open_image(path)
     mask = np.asarray(image.convert("L") if image.mode in ("RGB", "RGBA", "P")
                       else image)
-  if mask.ndim != 2:
+  if mask.ndim != 2 or mask.dtype.kind not in "biuf":
     raise InputError(path, f"a mask must be a single-channel image, got "
-                     f"shape {mask.shape}")
+                     f"shape {mask.shape} of {mask.dtype}")
   if mask.shape != tuple(shape):
     raise InputError(path, f"mask is {mask.shape[1]}x{mask.shape[0]} but the "
                      f"depth image is {shape[1]}x{shape[0]} (width x height)")

@@ -39,17 +39,26 @@ def _pcd_dtype(path, header) -> tuple[np.dtype, list[str]]:
   names, columns = [], []
   for i, (field, size, kind, count) in enumerate(
       zip(fields, sizes, types, counts, strict=True)):
-    if kind not in ("F", "I", "U") or size not in ("1", "2", "4", "8"):
+    if (kind not in ("F", "I", "U") or size not in ("1", "2", "4", "8")
+        or kind + size == "F1"):
       raise InputError(path, f"corrupt PCD header: field {field!r} has "
                        f"TYPE {kind} SIZE {size}")
     code = {"F": "f", "I": "i", "U": "u"}[kind] + size
     # Padding fields may all be called "_"; numpy needs unique names.
     name = field if field not in names else f"{field}__{i}"
     names.append(name)
-    columns.append((name, "<" + code, (headers.parse_count(path, count),)))
+    count = headers.parse_count(path, count)
+    if count < 1:
+      raise InputError(path, f"corrupt PCD header: field {field!r} has "
+                       f"COUNT {count}")
+    columns.append((name, "<" + code, (count,)))
   if not {"x", "y", "z"} <= set(names):
     raise InputError(path, f"PCD file lacks x, y, z fields (has {fields})")
-  return np.dtype(columns), names
+  try:
+    return np.dtype(columns), names
+  except ValueError:  # a COUNT beyond numpy's limits (2**31)
+    raise InputError(path, "corrupt PCD header: absurd field COUNT"
+                     ) from None
 
 
 def read_pcd(path: str | os.PathLike) -> np.ndarray:
@@ -116,7 +125,7 @@ def _pcd_compressed(path, body: bytes, dtype, names, count) -> np.ndarray:
     field = dtype[name]
     stop = start + count * field.itemsize
     out[name] = np.frombuffer(plain[start:stop], field.base).reshape(
-      count, -1)
+      count, field.shape[0])
     start = stop
   return np.stack([out[a][:, 0].astype(np.float64) for a in "xyz"], -1)
 
@@ -134,6 +143,11 @@ def lzf_decompress(data: bytes, size: int) -> bytes:
   Raises:
     ValueError: if the stream is corrupt or decompresses to another size.
   """
+  # A 3-byte back-reference yields at most 264 bytes: refuse a size the
+  # stream cannot reach before allocating it.
+  if size > 88 * len(data):
+    raise ValueError(f"LZF stream of {len(data)} bytes cannot decompress "
+                     f"to {size}")
   out = bytearray(size)
   i = o = 0
   n = len(data)
@@ -160,12 +174,12 @@ def lzf_decompress(data: bytes, size: int) -> bytes:
     length += 2
     if ref < 0 or o + length > size:
       raise ValueError("LZF back-reference out of range")
-    # A reference may overlap its own output (a repeated pattern); copy in
-    # steps no longer than the distance so each step reads finished bytes.
-    while length:
-      step = min(length, o - ref)
-      out[o:o + step] = out[ref:ref + step]
-      o, ref, length = o + step, ref + step, length - step
+    # A reference may overlap its own output: then it repeats the last
+    # `o - ref` bytes (one slice, not a step per repeat: runs of zeros are
+    # distance-1 references of up to 264 bytes).
+    period = out[ref:min(o, ref + length)]
+    out[o:o + length] = (period * (length // len(period) + 1))[:length]
+    o += length
   if o != size:
     raise ValueError(f"LZF stream decompresses to {o} bytes, expected {size}")
   return bytes(out)

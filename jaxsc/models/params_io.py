@@ -11,8 +11,12 @@ is for shipping and loading a trained model.
 from __future__ import annotations
 
 import json
+import lzma
+import math
 import os
+import tokenize
 import zipfile
+import zlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -26,6 +30,13 @@ from jaxsc.models import factory
 FORMAT = "jaxsc-params-1"
 _CONFIG_KEY = "__jaxsc_config__"
 _FORMAT_KEY = "__jaxsc_format__"
+# What a corrupt archive raises (zlib.error, LZMAError and TokenError, from
+# numpy's header parser, are no ValueError or OSError).
+_READ_ERRORS = (OSError, ValueError, EOFError, RuntimeError,
+                zipfile.BadZipFile, zlib.error, lzma.LZMAError,
+                tokenize.TokenError)
+# Deflate expands at most 1032:1; a member claiming more is a zip bomb.
+_MAX_EXPANSION = 1100
 
 
 def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
@@ -83,16 +94,46 @@ def save_params(path: str | os.PathLike, model_config: Any,
     np.savez(tmp, **arrays)
 
 
+def _check_sizes(archive: zipfile.ZipFile) -> None:
+  """Refuses members that claim more bytes than the file can hold, before
+  numpy allocates them (it allocates a header's shape, then reads)."""
+  for info in archive.infolist():
+    if info.file_size > _MAX_EXPANSION * info.compress_size + 4096:
+      raise ValueError(f"member {info.filename!r} claims {info.file_size} "
+                       f"bytes from {info.compress_size}: a zip bomb")
+    with archive.open(info) as f:
+      if f.read(6) != np.lib.format.MAGIC_PREFIX:
+        continue
+      f.seek(0)
+      major, _ = np.lib.format.read_magic(f)
+      shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if major == 1
+                         else np.lib.format.read_array_header_2_0(f))
+      if math.prod(shape) * dtype.itemsize > info.file_size - f.tell():
+        raise ValueError(f"member {info.filename!r} declares shape {shape}, "
+                         f"more than its {info.file_size} bytes")
+
+
 def _read(path: str | os.PathLike) -> dict[str, np.ndarray]:
   """All arrays of a params file, refusing anything else."""
   try:
+    with open(path, "rb") as f:
+      # Else np.load reads an NPY or pickle, its header unchecked.
+      if f.read(4) not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise ValueError("not an NPZ archive")
     with np.load(path, allow_pickle=False) as data:
+      _check_sizes(data.zip)
       arrays = {name: data[name] for name in data.files}
-  except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+  except _READ_ERRORS as err:
     raise ValueError(f"{path}: not a readable jaxsc params file ({err})"
                      ) from err
-  if arrays.get(_FORMAT_KEY, np.array("")).item() != FORMAT:
+  fmt = arrays.get(_FORMAT_KEY)
+  if not (isinstance(fmt, np.ndarray) and fmt.shape == ()
+          and fmt.item() == FORMAT):
     raise ValueError(f"{path}: not a {FORMAT} file")
+  others = [name for name, value in arrays.items()
+            if not isinstance(value, np.ndarray)]
+  if others:
+    raise ValueError(f"{path}: members {others[:5]} are not NPY arrays")
   return arrays
 
 
@@ -111,12 +152,19 @@ def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
   """
   arrays = _read(path)
   try:
+    # .item(): ValueError unless one element; json: TypeError on a number.
     config = json.loads(arrays.pop(_CONFIG_KEY).item())
-  except (KeyError, json.JSONDecodeError) as err:
+  except (KeyError, TypeError, ValueError, RecursionError) as err:
     raise ValueError(f"{path}: model config missing or corrupt") from err
+  if not isinstance(config, dict):
+    raise ValueError(f"{path}: model config is not a JSON object")
   arrays.pop(_FORMAT_KEY)
-  abstract = nnx.eval_shape(lambda: factory.make_model(config,
-                                                       rngs=nnx.Rngs(0)))
+  try:
+    abstract = nnx.eval_shape(lambda: factory.make_model(config,
+                                                         rngs=nnx.Rngs(0)))
+  except (KeyError, TypeError, ValueError, AttributeError) as err:
+    raise ValueError(f"{path}: model config does not describe a model "
+                     f"({type(err).__name__}: {err})") from err
   graphdef, state = nnx.split(abstract)
   expected = _flatten(nnx.to_pure_dict(state))
   missing = sorted(set(expected) - set(arrays))
