@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from jaxsc.completion import grids, methods, preprocess
+from jaxsc.completion import grids, methods, preprocess, sidecar
 from jaxsc.completion import settings as settings_lib
 from jaxsc.completion.prepare import PreparedView, prepare_view, to_capture
 from jaxsc.completion.result import CompletionResult, grid_bounds, voxel_centres
@@ -169,8 +169,11 @@ class Model:
     self.arch = str(self.config.get("arch"))
     self.num_classes = self.functions.num_classes
     self.padding = self.functions.padding
-    self.num_points = self._integer("num_points", DEFAULT_NUM_POINTS, 1)
-    self.num_samples = self._integer("num_samples", 20, 2)
+    self._sidecar = self.path.with_suffix(".json")
+    self.num_points = sidecar.integer(self.metadata, "num_points",
+                                      DEFAULT_NUM_POINTS, 1, self._sidecar)
+    self.num_samples = sidecar.integer(self.metadata, "num_samples", 20, 2,
+                                       self._sidecar)
     self.gradient_of = self.metadata.get("gradient_of", "logit")
     if self.gradient_of not in methods.GRADIENT_OF:
       raise InputError(self.path.with_suffix(".json"), (
@@ -220,8 +223,8 @@ class Model:
     reason = description.incompatibility(self.arch, self.num_classes)
     if reason is not None:
       raise InputError(self.path, reason)
-    point, (tau, tau_u) = self._operating_point(operating_point,
-                                                description)
+    point, (tau, tau_u) = sidecar.operating_point(
+      self.metadata, operating_point, description, self.path)
     if threshold is not None or uncertain_threshold is not None:
       point = "custom"
     tau = float(tau if threshold is None else threshold)
@@ -239,66 +242,7 @@ class Model:
   def operating_points(self) -> dict[str, tuple[float, float]]:
     """The model's named `(tau, tau_u)` pairs ("iou", and "safe" where
     `jaxsc sweep` stored one)."""
-    stored = self.metadata.get("operating_points") or {}
-    if not isinstance(stored, Mapping):
-      raise InputError(self.path.with_suffix(".json"),
-                       "operating_points must be a JSON object")
-    points = {}
-    for name, pair in stored.items():
-      try:
-        points[str(name)] = (float(pair["threshold"]),
-                             float(pair["uncertain_threshold"]))
-      except (KeyError, TypeError, ValueError, OverflowError):
-        raise InputError(self.path.with_suffix(".json"), (
-          f"operating point {name!r} needs numbers threshold and "
-          f"uncertain_threshold, got {pair!r}")) from None
-    return points
-
-  def _operating_point(self, name: str | None, description
-                       ) -> tuple[str, tuple[float, float]]:
-    """`(name, (tau, tau_u))` of a named operating point."""
-    points = self.operating_points()
-    if name is None:
-      name = "safe" if "safe" in points else "iou"
-    if name not in settings_lib.OPERATING_POINTS:
-      raise ValueError(f"operating_point must be one of "
-                       f"{settings_lib.OPERATING_POINTS}, got {name!r}")
-    if name in points:
-      pair = points[name]
-    elif name == "iou":
-      # Models tuned before operating points store the iou pair plainly.
-      tau, tau_u = description.thresholds
-      pair = (self._number("threshold", tau),
-              self._number("uncertain_threshold", tau_u))
-    else:
-      raise InputError(self.path, f"the model has no {name!r} operating "
-                       f"point (tune one: jaxsc sweep --write_model)")
-    try:
-      description.check_thresholds(*pair)
-    except ValueError as err:
-      raise InputError(self.path.with_suffix(".json"),
-                       f"operating point {name!r}: {err}") from None
-    return name, pair
-
-  def _integer(self, key: str, default: int, least: int) -> int:
-    """An integer of the sidecar, at least `least`, or a one-line error."""
-    value = self.metadata.get(key, default)
-    if (isinstance(value, bool) or not isinstance(value, int)
-        or value < least):
-      raise InputError(self.path.with_suffix(".json"),
-                       f"{key} must be an integer >= {least}, got {value!r}")
-    return value
-
-  def _number(self, key: str, default: float) -> float:
-    """A number of the sidecar, with a one-line error naming the file."""
-    value = self.metadata.get(key, default)
-    try:
-      if isinstance(value, bool) or not isinstance(value, int | float):
-        raise TypeError(key)
-      return float(value)  # OverflowError: JSON integers are unbounded
-    except (TypeError, OverflowError):
-      raise InputError(self.path.with_suffix(".json"),
-                       f"{key} must be a number, got {value!r}") from None
+    return sidecar.operating_points(self.metadata, self._sidecar)
 
   def fields(self, settings: Settings) -> methods.RegionFields:
     """The jitted fields of a method, built once per thresholds."""
