@@ -88,6 +88,7 @@ def report(args) -> None:
   from jaxsc.configs import cpu_vessels
   from jaxsc.evaluation import report as report_lib
   from jaxsc.evaluation import views
+  from jaxsc.train.state import num_params
 
   runs = pathlib.Path(args.runs)
   started = json.loads((runs / "started.json").read_text())
@@ -113,7 +114,7 @@ def report(args) -> None:
                             "handle_view": report_lib.grouped_means(
                               rows, "handle_view")}
     results[name] = {
-      "params": int(sum(v.size for v in _leaves(model.params))),
+      "params": num_params(model.params),
       "steps": max((r["step"] for r in train_log), default=0),
       "val_curve": [(r["step"], round(r["time"] - started["start"]),
                      r.get("iou_occupied")) for r in val_log],
@@ -121,12 +122,6 @@ def report(args) -> None:
   pathlib.Path(args.output).with_suffix(".json").write_text(
     json.dumps(results, indent=1, default=float) + "\n")
   pathlib.Path(args.output).write_text(_markdown(results, started, args))
-
-
-def _leaves(params):
-  import jax
-
-  return jax.tree.leaves(params)
 
 
 def _pct(value) -> str:

@@ -137,3 +137,23 @@ def replacing_folder(path: str | os.PathLike) -> Iterator[pathlib.Path]:
   os.rename(tmp, path)
   if old is not None:
     shutil.rmtree(old, ignore_errors=True)
+
+
+def remove_stale_folders(parent: str | os.PathLike) -> None:
+  """Deletes the temporary folders `replacing_folder` left in `parent`
+  when its process was killed (`.<name>.<random>.tmpdir` / `.old`).
+
+  Only for a folder one process writes at a time: a concurrent writer's
+  temporary folder looks the same.
+  """
+  import re
+  import shutil
+
+  parent = pathlib.Path(parent)
+  if not parent.is_dir():
+    return
+  pattern = re.compile(
+    rf"\..+\.[0-9a-f]{{{2 * _RANDOM_BYTES}}}\.(tmpdir|old)")
+  for path in parent.iterdir():
+    if path.is_dir() and pattern.fullmatch(path.name):
+      shutil.rmtree(path, ignore_errors=True)

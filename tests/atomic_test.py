@@ -68,3 +68,13 @@ def test_a_folder_is_replaced_as_a_whole(tmp_path):
     assert not (target / "mesh.ply").exists()
   assert sorted(p.name for p in tmp_path.iterdir()) == ["view"]
   assert [p.name for p in target.iterdir()] == ["mesh.ply"]
+
+
+def test_stale_temporary_folders_of_a_killed_writer_are_removed(tmp_path):
+  (tmp_path / "view").mkdir()
+  (tmp_path / ".view.0123456789ab.tmpdir").mkdir()
+  (tmp_path / ".view.0123456789ab.old").mkdir()
+  (tmp_path / ".view.notrandom.tmpdir").mkdir()  # not ours: kept
+  atomic.remove_stale_folders(tmp_path)
+  assert sorted(p.name for p in tmp_path.iterdir()) == [
+    ".view.notrandom.tmpdir", "view"]

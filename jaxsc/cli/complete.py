@@ -26,6 +26,7 @@ import time
 
 from absl import app
 
+from jaxsc import atomic
 from jaxsc.cli import command
 from jaxsc.completion import methods
 
@@ -176,21 +177,6 @@ def _cleanup(unit_scale: float):
     raise app.UsageError(str(err)) from None
 
 
-def _remove_stale(out: pathlib.Path) -> None:
-  """Deletes the temporary folders a killed run left in `out` (the
-  `.<name>.<random>.tmpdir` of `atomic.replacing_folder`): one run writes
-  an output folder at a time."""
-  import re
-  import shutil
-
-  if not out.is_dir():
-    return
-  for path in out.iterdir():
-    if path.is_dir() and re.fullmatch(r"\..+\.[0-9a-f]{12}\.(tmpdir|old)",
-                                      path.name):
-      shutil.rmtree(path, ignore_errors=True)
-
-
 def _stderr(line: str) -> None:
   """One line on stderr, on its own line while a progress bar runs."""
   from tqdm import tqdm
@@ -313,7 +299,8 @@ def complete_files(args: list[str]) -> int:
     return 1
   except ValueError as err:
     raise app.UsageError(str(err)) from None
-  _remove_stale(pathlib.Path(_OUTPUT.value))
+  # A killed run's temporary folders: one run writes an output folder.
+  atomic.remove_stale_folders(_OUTPUT.value)
   log.info(f"completing {len(paths)} input(s) with {model.id} "
            f"({kwargs['method'] or model.default_method})")
   counts = {"failed": 0, "skipped": 0, "done": 0}

@@ -47,25 +47,16 @@ class EncodedViews:
 
 
 @dataclasses.dataclass(frozen=True)
-class RegionGrids:
-  """Both fields of a batch of views on the output grid.
+class RegionGrids(EncodedViews):
+  """Encoded views (`EncodedViews`) with both fields on the output grid.
 
   Attributes:
-    fields: the method's `methods.RegionFields`.
-    state: what `fields.prepare` returned (feature fields or samples).
-    reference: `(b, 1)` per-view mean of the rule's statistic over the
-      reference grid (zeros when the rule needs none).
     occupied: `(b, r, r, r)` float32 occupied field (net-frame grid).
     uncertain: `(b, r, r, r)` float32 uncertain field.
-    timings: seconds of each stage.
   """
 
-  fields: methods.RegionFields
-  state: object
-  reference: np.ndarray
   occupied: np.ndarray
   uncertain: np.ndarray
-  timings: dict
 
 
 def encode_views(params, fields: methods.RegionFields, cloud: PointCloud,
@@ -121,9 +112,9 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
       resolution=settings.resolution, padding=padding,
       chunk_size=CHUNK_SIZE, batch_size=batch_size, lattice=True)
     timings["grids"] = time.perf_counter() - clock
-    return RegionGrids(fields, state, reference,
-                       occupied.astype(np.float32),
-                       uncertain.astype(np.float32), timings)
+    return RegionGrids(fields=fields, state=state, reference=reference,
+                       timings=timings, occupied=occupied.astype(np.float32),
+                       uncertain=uncertain.astype(np.float32))
   base_res = base_resolution(settings.resolution, True)
   # Both fields start from the same coarse lattice: one network pass.
   lattice = multiresolution.base_lattice(settings.resolution, base_res,
@@ -146,7 +137,8 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
   uncertain = refine(lambda p: fields.uncertain(params, state, p, reference),
                      fields.uncertain_level, base[1])
   timings["uncertain_grid"] = time.perf_counter() - clock
-  return RegionGrids(fields, state, reference, occupied, uncertain, timings)
+  return RegionGrids(fields=fields, state=state, reference=reference,
+                     timings=timings, occupied=occupied, uncertain=uncertain)
 
 
 def _reference(params, fields, state, batch_size: int, padding: float):

@@ -243,9 +243,8 @@ def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
     for tau_u in taus_u:
       if description.ordered and not tau_u < tau:
         continue
-      uncertain = hidden.uncertain(tau, tau_u) & ~occupied
       cover = metrics.handle_coverage(hidden.labels, hidden.handle,
-                                      occupied, uncertain)
+                                      occupied, hidden.uncertain(tau, tau_u))
       recall = float(np.nanmean(cover["handle/recall"]))
       volume = float(np.nanmean(cover["handle/volume_ratio"]))
       # Met pairs rank by volume; unmet ones by recall, after every met.

@@ -93,8 +93,7 @@ def value_and_grad_norm(logits_fn: Callable, *, of: str = "logit"
   Returns:
     `(params, field, points) -> (logits (b, m), grad_norm (b, m))`.
   """
-  _check_of(of)
-  points_grad = value_and_grad(logits_fn, of=of)
+  points_grad = value_and_grad(logits_fn, of=of)  # checks `of`
 
   def wrapped(params, field, points):
     if isinstance(points, Lattice):
