@@ -12,8 +12,9 @@ precision, recall of the occupied and uncertain regions at the labelled
 query points, Chamfer-L1 of the occupied mesh (extracted as `jaxsc
 complete` does, at --resolution), and the grasp risks GER, GCR, GMR with
 uncertainty ignored and considered. Thresholds are each model's tuned ones
-(`jaxsc sweep --write_model`) unless --threshold/--uncertain_threshold set
-them for every column.
+(`jaxsc sweep --write_model`) at --operating_point (default safe where
+stored, else iou) unless --threshold/--uncertain_threshold set them for
+every column.
 
 Writes OUT/views.csv (one row per column and view; metric values are
 fractions, CD in ground-truth extents), OUT/summary.md (the table in
@@ -53,6 +54,10 @@ _CHAMFER = _define("bool", "chamfer", True,
 _CHAMFER_SAMPLES = _define("integer", "chamfer_samples", 100_000,
                            "surface samples per mesh for Chamfer-L1",
                            lower_bound=1)
+_POINT = _define("enum", "operating_point", None,
+                 "each model's tuned (tau, tau_u) pair: safe or iou; "
+                 "default safe where the model stores it, else iou",
+                 enum_values=["safe", "iou"])
 _THRESHOLD = _define("float", "threshold", None,
                      "tau of every column; default each model's tuned one")
 _UNCERTAIN = _define("float", "uncertain_threshold", None,
@@ -101,7 +106,8 @@ def _load(pairs_, log):
       settings = model.settings(
         method=method, threshold=_THRESHOLD.value,
         uncertain_threshold=_UNCERTAIN.value,
-        resolution=_RESOLUTION.value, multires=_MULTIRES.value)
+        resolution=_RESOLUTION.value, multires=_MULTIRES.value,
+        operating_point=_POINT.value)
     except InputError as err:
       log(f"error: {err}")
       return None
@@ -136,7 +142,8 @@ def evaluate() -> int:
   for name, (model, settings) in zip(names, loaded, strict=True):
     if not _DATA.quiet.value:
       log(f"{name}: {model.id}, tau {settings.threshold:.3g}, tau_u "
-          f"{settings.uncertain_threshold:.3g}, {num_views} of {total} views")
+          f"{settings.uncertain_threshold:.3g} ({settings.operating_point}), "
+          f"{num_views} of {total} views")
     with tqdm(total=num_views, unit="view", file=sys.stderr,
               disable=_DATA.quiet.value) as bar:
       try:
@@ -159,6 +166,7 @@ def evaluate() -> int:
                      "method": settings.method,
                      "threshold": settings.threshold,
                      "uncertain_threshold": settings.uncertain_threshold,
+                     "operating_point": settings.operating_point,
                      "views": len(column_rows)}
   info = {"dataset": _DATA.dataset.value,
           "protocol": protocol, "split": _DATA.split.value,

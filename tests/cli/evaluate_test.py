@@ -94,6 +94,31 @@ def test_evaluate_point_metrics_only(root, models, tmp_path):
   assert {r["threshold"] for r in rows} == {"0.4"}
 
 
+def test_evaluate_reads_the_named_operating_point(root, tmp_path):
+  points = {"iou": {"threshold": 0.5, "uncertain_threshold": 0.2},
+            "safe": {"threshold": 0.6, "uncertain_threshold": 0.05}}
+  model = completion_helpers.write_random_model(
+    tmp_path / "tri.npz", completion_helpers.tiny_config(3),
+    metadata={"num_points": 256, "operating_points": points})
+  common = [f"--model={model}", f"--dataset={root}", "--nochamfer",
+            "--max_views=1", *FAST]
+  for point, expected in (("safe", "0.6"), ("iou", "0.5"), (None, "0.6")):
+    out = tmp_path / f"eval_{point}"
+    flags = [f"--operating_point={point}"] if point else []
+    assert _run(evaluate, *common, *flags, f"--output={out}") == 0
+    assert {r["threshold"] for r in _read_csv(out / "views.csv")} == {
+      expected}
+    column = json.loads((out / "summary.json").read_text())["columns"]
+    assert column["trinary"]["operating_point"] == (point or "safe")
+  # A model tuned before operating points has no safe pair: exit 1.
+  old = completion_helpers.write_random_model(
+    tmp_path / "old.npz", completion_helpers.tiny_config(3),
+    metadata={"num_points": 256})
+  assert _run(evaluate, f"--model={old}", f"--dataset={root}",
+              "--operating_point=safe", f"--output={tmp_path / 'x'}",
+              *FAST) == 1
+
+
 def test_evaluate_errors(root, models, tmp_path):
   common = [f"--dataset={root}", f"--output={tmp_path / 'o'}", *FAST]
   trinary = f"--model={models['trinary']}"
