@@ -1,0 +1,134 @@
+"""Grasp planning speed on one view: sampling and batched collision checks.
+
+  python benchmarks/bm_grasps.py [--json FILE]
+
+The view is a procedural mug (seed 2) scaled to 10 cm, standing on a table
+at z = 0, with a 128^3 label grid over a 25 cm cube as a completion makes
+(occupied: the mug; uncertain: its handle) and 3000 observed points on its
+surface. Records:
+
+  grasp_collisions_compile_s    first call of the grid check (compilation)
+  grasp_collisions_per_s_g{G}   grasps checked per second against the label
+                                grid (both regions, one lookup), G grasps
+                                per call, after warm-up
+  grasp_point_collisions_per_s  grasps per second against the 3000 points
+  grasp_samples_per_s           antipodal candidates sampled per second
+  grasps_per_s                  candidates sampled and checked (grid,
+                                points, table) per second, end to end
+"""
+
+import itertools
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+import common  # noqa: E402
+
+from jaxsc import grasping  # noqa: E402
+from jaxsc.meshing.grid import VoxelGrid  # noqa: E402
+from jaxsc.shapes import mugs, occupancy  # noqa: E402
+
+_SEED = 2
+_SIZE = 0.10          # mug max extent, metres
+_RESOLUTION = 128
+_CUBE = 0.25          # side of the label grid's cube, metres
+_POINTS = 3000
+_SAMPLES = 500        # surface samples per view
+_APPROACHES = 8
+_BATCHES = (256, 1024, 4096, 16384)
+_CHUNK = 1024
+
+
+def _view():
+  """The mug in metres on the table, its label grid and observed points."""
+  shape = mugs.make_mug(_SEED)
+  mesh, handle = shape.mesh.copy(), shape.handle_mesh.copy()
+  lift = -mesh.bounds[0, 2] * _SIZE
+  for m in (mesh, handle):
+    m.apply_scale(_SIZE)
+    m.apply_translation([0.0, 0.0, lift])
+  half = 0.5 * _CUBE / 1.25
+  bounds = np.array([[-1.25] * 3, [1.25] * 3])
+  net_to_output = np.diag([half, half, half, 1.0])
+  net_to_output[2, 3] = lift
+  transform = grasping.index_to_frame(bounds, _RESOLUTION, net_to_output)
+  centres = VoxelGrid(_RESOLUTION).points(np.arange(_RESOLUTION ** 3))
+  centres = centres * half + net_to_output[:3, 3]
+  labels = occupancy.OccupancyOracle(mesh).contains(centres).astype(np.uint8)
+  labels[occupancy.OccupancyOracle(handle).contains(centres)] = 2
+  labels = labels.reshape((_RESOLUTION,) * 3)
+  grid = grasping.RegionGrid.from_labels(labels, transform)
+  points = mesh.sample(_POINTS, seed=0)
+  return mesh, grid, points
+
+
+def run() -> list[dict]:
+  """Times sampling, each check and the whole plan of one view."""
+  mesh, grid, points = _view()
+  hand = grasping.Gripper()
+  rng = np.random.default_rng(0)
+  config = {"mug_seed": _SEED, "size_m": _SIZE, "resolution": _RESOLUTION,
+            "voxel_m": grid.voxel_size, "points": _POINTS,
+            "lattice_points": len(grasping.BoxLattice.of(hand)),
+            "spacing_m": grasping.collision.DEFAULT_SPACING,
+            "chunk": _CHUNK}
+  grasps = grasping.sample_grasps(mesh, hand, _SAMPLES, rng=rng,
+                                  num_approaches=_APPROACHES)
+  reps = int(np.ceil(max(_BATCHES) / len(grasps)))
+  poses = np.tile(grasps.poses, (reps, 1, 1))
+  widths = np.tile(grasps.widths, reps)
+
+  def check_grid(count):
+    return grasping.grid_collisions(hand, poses[:count], widths[:count],
+                                    grid, chunk_size=min(count, _CHUNK))
+
+  records = [common.record(
+    "grasp_collisions_compile_s",
+    common.time_first_call(lambda: check_grid(_BATCHES[0])), "s", True,
+    {**config, "grasps": _BATCHES[0]})]
+  for count, in itertools.product(_BATCHES):
+    seconds, _ = common.time_call(lambda c=count: check_grid(c), iters=3)
+    records.append(common.record(
+      f"grasp_collisions_per_s_g{count}", count / seconds, "grasps/s",
+      False, {**config, "grasps": count}))
+  count = _BATCHES[2]
+  point_s, _ = common.time_call(lambda: grasping.point_collisions(
+    hand, poses[:count], widths[:count], points, chunk_size=_CHUNK), iters=3)
+  records.append(common.record(
+    "grasp_point_collisions_per_s", count / point_s, "grasps/s", False,
+    {**config, "grasps": count}))
+  sample_s, _ = common.time_call(lambda: grasping.sample_grasps(
+    mesh, hand, _SAMPLES, rng=rng, num_approaches=_APPROACHES), iters=3)
+  records.append(common.record(
+    "grasp_samples_per_s", len(grasps) / sample_s, "grasps/s", False,
+    {**config, "surface_samples": _SAMPLES, "approaches": _APPROACHES,
+     "candidates": len(grasps)}))
+
+  def plan():
+    candidates = grasping.sample_grasps(mesh, hand, _SAMPLES, rng=rng,
+                                        num_approaches=_APPROACHES)
+    hits = grasping.grid_collisions(hand, candidates.poses, candidates.widths,
+                                    grid, chunk_size=_CHUNK)
+    free = ~(hits["occupied"] | hits["uncertain"])
+    free &= ~grasping.point_collisions(hand, candidates.poses,
+                                       candidates.widths, points,
+                                       chunk_size=_CHUNK)
+    free &= ~grasping.table_collisions(hand, candidates.poses,
+                                       candidates.widths, 0.0)
+    return len(candidates), int(free.sum())
+
+  plan()
+  plan_s, _ = common.time_call(plan, warmup=0, iters=3)
+  total, free = plan()
+  records.append(common.record(
+    "grasps_per_s", total / plan_s, "grasps/s", False,
+    {**config, "candidates": total, "collision_free": free,
+     "target": 10_000}))
+  return records
+
+
+if __name__ == "__main__":
+  common.main(run)
