@@ -15,11 +15,14 @@ the temporary's mode, and datasets or checkpoints are often shared.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import pathlib
 import secrets
 from collections.abc import Iterator
 
+# Held by the one process that writes a folder (`exclusive`).
+LOCK_FILE = ".lock"
 # Random bytes (hex) in a temporary name; a collision is retried.
 _RANDOM_BYTES = 6
 _ATTEMPTS = 100
@@ -157,3 +160,34 @@ def remove_stale_folders(parent: str | os.PathLike) -> None:
   for path in parent.iterdir():
     if path.is_dir() and pattern.fullmatch(path.name):
       shutil.rmtree(path, ignore_errors=True)
+
+
+class FolderBusy(RuntimeError):
+  """Another process holds the folder's lock (`exclusive`)."""
+
+
+@contextlib.contextmanager
+def exclusive(folder: str | os.PathLike) -> Iterator[None]:
+  """Holds `folder/.lock` so that one writer at a time works in `folder`.
+
+  Two writers on one folder would delete each other's temporary files
+  (`remove_stale_folders`, the dataset's `*.tmp` clean-up) and write the
+  same outputs. `flock` belongs to the open file, so the kernel drops it
+  when its holder dies, even by SIGKILL: no stale lock to clear. The file
+  itself stays (removing it would race with the next taker). `folder` must
+  exist.
+
+  Raises:
+    FolderBusy: if another open file (another process) holds the lock; its
+      message names the lock file.
+  """
+  path = os.path.join(folder, LOCK_FILE)
+  fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+  try:
+    try:
+      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+      raise FolderBusy(f"another process holds {path}") from None
+    yield
+  finally:
+    os.close(fd)  # Closing releases the lock.

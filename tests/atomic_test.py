@@ -78,3 +78,25 @@ def test_stale_temporary_folders_of_a_killed_writer_are_removed(tmp_path):
   atomic.remove_stale_folders(tmp_path)
   assert sorted(p.name for p in tmp_path.iterdir()) == [
     ".view.notrandom.tmpdir", "view"]
+
+
+def test_one_process_at_a_time_holds_a_folder(tmp_path):
+  import subprocess
+  import sys
+
+  holder = subprocess.Popen(
+    [sys.executable, "-c",
+     "import sys, time; from jaxsc import atomic\n"
+     f"with atomic.exclusive({str(tmp_path)!r}):\n"
+     "  print('held', flush=True); time.sleep(60)"],
+    stdout=subprocess.PIPE, text=True)
+  try:
+    assert holder.stdout.readline().strip() == "held"
+    with pytest.raises(atomic.FolderBusy, match=r"\.lock"):
+      with atomic.exclusive(tmp_path):
+        pass
+  finally:
+    holder.kill()  # SIGKILL: the kernel still drops the lock.
+    holder.wait()
+  with atomic.exclusive(tmp_path):
+    assert (tmp_path / atomic.LOCK_FILE).exists()

@@ -19,7 +19,6 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
-import fcntl
 import glob
 import multiprocessing
 import os
@@ -29,6 +28,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import tqdm
 
+from jaxsc import atomic
 from jaxsc.data import dataset as dataset_lib
 from jaxsc.data import objects, queries, shard, uncertain, views
 from jaxsc.data.dataset import DatasetConfig, DatasetError
@@ -39,8 +39,7 @@ from jaxsc.shapes.occupancy import OccupancyOracle
 # Mixed into the per-object seed sequence so its streams differ from the
 # ones that pick procedural mug seeds.
 _OBJECT_STREAM = 0x6F626A
-# Held by the run writing a folder (`exclusive`).
-LOCK_FILE = ".lock"
+LOCK_FILE = atomic.LOCK_FILE
 
 
 def build_object(config: DatasetConfig, index: int,
@@ -301,28 +300,19 @@ def write_dataset(root: str, config: DatasetConfig, workers: int = 2,
 
 @contextlib.contextmanager
 def exclusive(root: str) -> Iterator[None]:
-  """Holds `root/.lock` so that one writer at a time works in `root`.
-
-  Two runs on one folder would delete each other's temporary files and
-  write the same shards. `flock` belongs to the open file, so the kernel
-  drops it when its holder dies, even by SIGKILL: no stale lock to clear.
-  The file itself stays (removing it would race with the next taker).
+  """Holds `root`'s lock (`atomic.exclusive`): one `jaxsc data` run at a
+  time writes a folder, or they delete each other's temporary files.
 
   Raises:
-    DatasetError: if another open file (another run) holds the lock.
+    DatasetError: if another run holds it.
   """
-  path = os.path.join(root, LOCK_FILE)
-  fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
   try:
-    try:
-      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-      raise DatasetError(
-        f"{root}: another `jaxsc data` run is writing this folder (it holds "
-        f"{path}); wait for it to end or use another --output") from None
-    yield
-  finally:
-    os.close(fd)  # Closing releases the lock.
+    with atomic.exclusive(root):
+      yield
+  except atomic.FolderBusy as err:
+    raise DatasetError(
+      f"{root}: another `jaxsc data` run is writing this folder ({err}); "
+      f"wait for it to end or use another --output") from None
 
 
 def _write_locked(root: str, config: DatasetConfig, workers: int,
