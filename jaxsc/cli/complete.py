@@ -10,9 +10,11 @@ z forward; .ply, .pcd, .xyz, .npy/.npz (n, 3)) or a depth image (16-bit
 .png in millimetres, or .npy (h, w) float in --units) with --intrinsics.
 Several inputs or a directory run as one batch; a `<stem>.json` sidecar
 beside an input may hold its `intrinsics`, `camera_to_world` and `mask`.
-Each input writes OUT/<stem>/: mesh.ply, uncertain.ply, scene.glb,
-preview.png and result.json, in the input's frame and units (world frame
-with --frame world). Every length you give is in --units.
+Each input writes OUT/<stem>/: mesh.ply, uncertain.ply, scene.glb (the
+meshes of --formats), labels.npz (label and probability grids with their
+grid-to-output transform), uncertain_points.ply, preview.png and
+result.json, in the input's frame and units (world frame with --frame
+world). Every length you give is in --units.
 
 Exit status: 0 if every input completed, 1 if any failed (the others still
 run), 2 for a usage error.
@@ -99,10 +101,14 @@ _BATCH_SIZE = COMMAND.batch_size(
   "views per batch (a last, shorter batch is padded to it)")
 _SEED = COMMAND.seed("seed of resampling and sampling")
 _PREVIEW = _define("bool", "preview", True, "draw preview.png")
+_FORMATS = _define("list", "formats", ["ply", "glb"],
+                   "mesh formats, comma-separated: ply, obj, off, stl "
+                   "(mesh.<fmt> and uncertain.<fmt>) and glb (scene.glb)")
 _SKIP = _define("bool", "skip_existing", False,
-                "skip inputs whose OUT/<name>/result.json exists (a result "
-                "folder is written whole, so that file means it is "
-                "complete): rerun a killed batch to finish the rest")
+                "skip inputs whose OUT/<name>/ holds result.json and the "
+                "files of these --formats (a result folder is written "
+                "whole, so that means it is complete): rerun a killed "
+                "batch to finish the rest")
 
 
 def split_values(text: str | None) -> list[str] | None:
@@ -206,12 +212,14 @@ def _captures(paths, names, log, counts):
   """Loads the inputs one by one (a batch ahead of the model, no more),
   reporting bad ones and skipping complete outputs; yields
   `(name, load seconds, capture)`."""
+  from jaxsc.completion import result as result_lib
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
   out = pathlib.Path(_OUTPUT.value)
   for path, name in zip(paths, names, strict=True):
-    if _SKIP.value and (out / name / "result.json").is_file():
+    if _SKIP.value and result_lib.is_complete(out / name, _formats(),
+                                              _PREVIEW.value):
       counts["skipped"] += 1
       continue
     start = time.perf_counter()
@@ -248,6 +256,16 @@ def _load_model(log):
     return None
 
 
+def _formats() -> tuple[str, ...]:
+  """The checked --formats."""
+  from jaxsc.completion import result as result_lib
+
+  try:
+    return result_lib.check_formats(_FORMATS.value)
+  except ValueError as err:
+    raise app.UsageError(f"--formats: {err}") from None
+
+
 def _save(result, name: str, seconds: float, log) -> bool:
   """Writes one result folder; False (after saying why) if it failed."""
   from jaxsc.io.errors import InputError
@@ -261,7 +279,7 @@ def _save(result, name: str, seconds: float, log) -> bool:
   folder = pathlib.Path(_OUTPUT.value) / name
   start = time.perf_counter()
   try:
-    result.save(folder, preview=_PREVIEW.value)
+    result.save(folder, preview=_PREVIEW.value, formats=_formats())
   except OSError as err:
     log.error(f"{result.source}: cannot write {folder} ({err})")
     return False
@@ -289,6 +307,7 @@ def complete_files(args: list[str]) -> int:
   log = _Log(COMMAND.quiet.value)
   unit_scale = capture.UNITS[_UNITS.value]
   kwargs = _settings_kwargs(_cleanup(unit_scale))
+  _formats()  # a usage error before the model loads
   model = _load_model(log)
   if model is None:
     return 1

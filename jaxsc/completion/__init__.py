@@ -7,7 +7,9 @@
   preprocess   cleanup of real clouds (crop, plane, clusters, outliers)
   grids        encode and both region fields on dense / multires grids,
                region_meshes
-  result       CompletionResult: meshes, labels, fields, result.json
+  result       CompletionResult: meshes, labels, fields, result.json;
+               save, load, query
+  lookup       labels.npz, uncertain_points.ply, point queries
   preview      preview.png of a result
 
 The names below are the package's public API; everything else is imported

@@ -95,6 +95,8 @@ class Method:
     point_inputs: `outputs -> (first, second)` numpy arrays a sweep stores.
     scores: `(first, second) -> p(occupied)`, float64.
     uncertain_mask: `(first, second, tau, tau_u, reference) -> mask`.
+    uncertain_meaning: what the uncertain field's sigmoid is inside the
+      uncertain region (`result.json`, `labels.npz`).
   """
 
   name: str
@@ -114,6 +116,7 @@ class Method:
   point_inputs: Callable
   scores: Callable
   uncertain_mask: Callable
+  uncertain_meaning: str
 
   def check_thresholds(self, tau: float, tau_u: float) -> None:
     """Raises ValueError unless the thresholds suit the method's rule."""
@@ -352,7 +355,7 @@ def _arch(name: str) -> Callable[[str, int], bool]:
   return lambda arch, classes: arch == name
 
 
-def _sampled(name: str, arch: str, needs: str) -> Method:
+def _sampled(name: str, arch: str, needs: str, samples: str) -> Method:
   return Method(
     name=name, model=name, needs=needs, accepts=_arch(arch),
     thresholds=(0.5, 0.1), taus_u=_VARIANCE_TAUS_U, ordered=True,
@@ -360,7 +363,9 @@ def _sampled(name: str, arch: str, needs: str) -> Method:
     parts=_sampled_parts, uncertain_of=_variance_uncertain,
     regions=_rule_regions(rules.variance_rule), point_inputs=_pair,
     scores=lambda first, second: np.asarray(first, np.float64),
-    uncertain_mask=_rule_mask(rules.variance_rule))
+    uncertain_mask=_rule_mask(rules.variance_rule),
+    uncertain_meaning=f"the mean p(occupied) over the {samples} (the "
+    "variance rule's low band)")
 
 
 _REGISTRY = {m.name: m for m in (
@@ -373,7 +378,8 @@ _REGISTRY = {m.name: m for m in (
       np.asarray(out), tau=tau, tau_u=tau_u),
     point_inputs=_trinary_inputs,
     scores=lambda first, second: np.asarray(first, np.float64),
-    uncertain_mask=_trinary_uncertain_mask),
+    uncertain_mask=_trinary_uncertain_mask,
+    uncertain_meaning="p(uncertain) of the 3-class softmax"),
   # The official figures sweep 0.01-0.05 for the binary rule.
   Method(
     name="gradient", model="binary", needs="a binary ConvONet",
@@ -385,9 +391,12 @@ _REGISTRY = {m.name: m for m in (
     regions=_rule_regions(rules.gradient_rule), point_inputs=_pair,
     scores=lambda first, second: measures.sigmoid(
       np.asarray(first, np.float64)),
-    uncertain_mask=_rule_mask(rules.gradient_rule)),
-  _sampled("dropout", "mc_dropout", "an mc_dropout model"),
-  _sampled("vae", "vae", "a vae model"),
+    uncertain_mask=_rule_mask(rules.gradient_rule),
+    uncertain_meaning="p(occupied), the sigmoid of the occupancy logit "
+    "(the gradient rule's low band)"),
+  _sampled("dropout", "mc_dropout", "an mc_dropout model",
+           "dropout samples"),
+  _sampled("vae", "vae", "a vae model", "posterior samples"),
 )}
 METHODS = tuple(_REGISTRY)
 

@@ -2,17 +2,24 @@
 
 `CompletionResult.save(folder)` writes
 
-  mesh.ply       the occupied region,
-  uncertain.ply  the uncertain region,
-  scene.glb      input points + occupied mesh + red translucent uncertain
-                 region, each its own node,
+  mesh.<fmt>     the occupied region, for each mesh format (default ply;
+                 also obj, off, stl),
+  uncertain.<fmt>  the uncertain region, same formats,
+  scene.glb      (format glb, default) input points + occupied mesh + red
+                 translucent uncertain region, each its own node,
+  labels.npz     the label grid, both probability grids (float16) and the
+                 grid-index-to-output transform (`lookup`),
+  uncertain_points.ply  the uncertain voxel centres with a `probability`,
   preview.png    the same scene ray-cast from three sides (no OpenGL),
   result.json    frames, normalisation, thresholds, model, versions,
-                 timings, volumes and warnings,
+                 timings, volumes, warnings and the files written
+                 (`docs/result.schema.json`),
 
-each under a temporary name first, then renamed. Meshes and points are in
-the output frame (`frame`) and the caller's units; the grids are in the net
-frame, `net_to_output` maps it to the output frame.
+as one folder written under a temporary name, then renamed. Meshes and
+points are in the output frame (`frame`) and the caller's units; the grids
+are in the net frame, `net_to_output` maps it to the output frame and
+`index_to_output` grid indices to it. `CompletionResult.load` reads a
+folder back; `query` looks points up in the grids.
 """
 
 from __future__ import annotations
@@ -27,11 +34,14 @@ import numpy as np
 import trimesh
 
 from jaxsc import atomic
+from jaxsc.completion import lookup, methods
 from jaxsc.meshing import export
 from jaxsc.meshing.grid import VoxelGrid
 
-FILES = ("mesh.ply", "uncertain.ply", "scene.glb", "preview.png",
-         "result.json")
+# `--formats`: mesh formats of mesh.<fmt> and uncertain.<fmt>; glb is the
+# scene (its nodes are both meshes and the input points).
+FORMATS = ("ply", "obj", "off", "stl", "glb")
+DEFAULT_FORMATS = ("ply", "glb")
 _VERSIONED = ("jaxsc", "jax", "jaxlib", "flax", "numpy", "trimesh",
               "scikit-image")
 
@@ -49,7 +59,9 @@ class CompletionResult:
     labels: `(r, r, r)` uint8 grid, 0 free, 1 occupied, 2 uncertain,
       indexed `[x, y, z]` over the net-frame voxel centres.
     occupied_field: `(r, r, r)` float32 occupied field (logits).
-    uncertain_field: `(r, r, r)` float32 uncertain field (masked logits).
+    uncertain_field: `(r, r, r)` float32 uncertain field (masked logits,
+      `lookup`: the method's `uncertain_meaning` inside the region, just
+      below `logit(tau_u)` outside).
     grid_bounds: `(2, 3)` net-frame corners of the grid's cube.
     net_to_output: `(4, 4)` similarity from the net to the output frame.
     center: `(3,)` net-frame origin in the gravity-aligned frame, metres.
@@ -111,6 +123,55 @@ class CompletionResult:
     return float(side ** 3 * abs(np.linalg.det(self.net_to_output[:3, :3])))
 
   @property
+  def index_to_output(self) -> np.ndarray:
+    """`(4, 4)` map from grid indices `(i, j, k, 1)` to the output frame."""
+    return lookup.index_to_output(self.grid_bounds, self.resolution,
+                                  self.net_to_output)
+
+  @property
+  def uncertain_probabilities(self) -> np.ndarray:
+    """`(k,)` uncertain-field probability of each `uncertain_points` row."""
+    flat = np.flatnonzero(self.labels.ravel() == 2)
+    return lookup.probabilities(self.uncertain_field.ravel()[flat])
+
+  def query(self, points) -> lookup.PointLabels:
+    """Labels and probabilities at output-frame points.
+
+    The fields are interpolated trilinearly (in logits, as marching cubes
+    does) and thresholded as the grid's labels are: occupied where
+    p(occupied) >= tau, else uncertain where the uncertain field's
+    probability >= tau_u. Points beyond the grid are free, probability 0.
+
+    Args:
+      points: `(n, 3)` points in the output frame and units.
+
+    Returns:
+      `lookup.PointLabels`: `(n,)` uint8 labels, `(n,)` occupied and
+      uncertain probabilities.
+    """
+    return lookup.query(points, self.occupied_field, self.uncertain_field,
+                        self.index_to_output, self.threshold,
+                        self.uncertain_threshold)
+
+  def to_open3d(self) -> dict:
+    """Open3D geometries: "occupied", "uncertain", "points",
+    "uncertain_points" (ImportError without Open3D)."""
+    return lookup.to_open3d(self)
+
+  @classmethod
+  def load(cls, folder: str | os.PathLike) -> CompletionResult:
+    """Reads a saved folder back (`result.json` and `labels.npz`; meshes and
+    input points where their files are there), enough to `query` it.
+
+    The fields come from the float16 probabilities, so a loaded result's
+    queries match the saved one's to about 1e-3 in probability.
+
+    Raises:
+      InputError: naming the file that is missing or corrupt.
+    """
+    return cls(**lookup.result_fields(pathlib.Path(folder)))
+
+  @property
   def volumes(self) -> dict[str, float]:
     """Occupied and uncertain volume in output units cubed, from the grid."""
     counts = np.bincount(self.labels.ravel(), minlength=3)
@@ -134,7 +195,13 @@ class CompletionResult:
         "scale_m": float(self.scale),
         "camera_to_gravity": self.camera_to_gravity.tolist(),
         "net_to_output": self.net_to_output.tolist(),
-        "grid_bounds_net": self.grid_bounds.tolist()},
+        "grid_bounds_net": self.grid_bounds.tolist(),
+        "index_to_output": self.index_to_output.tolist()},
+      "probabilities": {
+        "occupied": "p(occupied), the sigmoid of the occupied field",
+        "uncertain": methods.get(self.method).uncertain_meaning
+        + " inside the uncertain region; just below uncertain_threshold "
+        "outside it"},
       "points": self.counts,
       "volumes": {**self.volumes, "unit": f"{self.units}^3"},
       "meshes": {
@@ -148,8 +215,8 @@ class CompletionResult:
       "versions": versions(),
     }
 
-  def save(self, folder: str | os.PathLike, *, preview: bool = True
-           ) -> list[pathlib.Path]:
+  def save(self, folder: str | os.PathLike, *, preview: bool = True,
+           formats=DEFAULT_FORMATS) -> list[pathlib.Path]:
     """Writes the files of the module docstring as the folder `folder`.
 
     The folder is written as a whole (`atomic.replacing_folder`): a reader
@@ -159,24 +226,79 @@ class CompletionResult:
     Args:
       folder: output folder, created or replaced.
       preview: also draw `preview.png` (about a second).
+      formats: mesh formats of `FORMATS` ("glb": the scene).
 
     Returns:
-      The paths written.
+      The paths written (`file_names(formats, preview)`).
     """
     folder = pathlib.Path(folder)
-    names = list(FILES[:3]) + (["preview.png"] if preview else [])
+    names = file_names(formats, preview)
+    formats = check_formats(formats)
     with atomic.replacing_folder(folder) as tmp:
-      export.write_mesh(tmp / "mesh.ply", self.occupied_mesh)
-      export.write_mesh(tmp / "uncertain.ply", self.uncertain_mesh)
-      export.write_scene(tmp / "scene.glb", self.occupied_mesh,
-                         self.uncertain_mesh, self.points)
+      for fmt in formats:
+        if fmt == "glb":
+          export.write_scene(tmp / "scene.glb", self.occupied_mesh,
+                             self.uncertain_mesh, self.points)
+        else:
+          export.write_mesh(tmp / f"mesh.{fmt}", self.occupied_mesh)
+          export.write_mesh(tmp / f"uncertain.{fmt}", self.uncertain_mesh)
+      lookup.write_labels(tmp / lookup.LABELS_FILE, lookup.LabelGrids(
+        self.labels, lookup.probabilities(self.occupied_field),
+        lookup.probabilities(self.uncertain_field), self.index_to_output))
+      lookup.write_uncertain_points(tmp / lookup.POINTS_FILE,
+                                    self.uncertain_points,
+                                    self.uncertain_probabilities)
       if preview:
         from jaxsc.completion import preview as preview_lib
 
         preview_lib.write_preview(tmp / "preview.png", self)
-      text = json.dumps(self.summary(), indent=1)
-      atomic.write_bytes(tmp / "result.json", text.encode())
-    return [folder / name for name in names + ["result.json"]]
+      summary = dict(self.summary(), files=list(names))
+      atomic.write_bytes(tmp / "result.json",
+                         json.dumps(summary, indent=1).encode())
+    return [folder / name for name in names]
+
+
+def check_formats(formats) -> tuple[str, ...]:
+  """The distinct formats of a sequence, in order.
+
+  Raises:
+    ValueError: for an unknown format or none.
+  """
+  formats = tuple(dict.fromkeys(str(f).strip().lower() for f in formats))
+  unknown = [f for f in formats if f not in FORMATS]
+  if unknown or not formats:
+    raise ValueError(f"unknown mesh format(s) {unknown}; choose from "
+                     f"{','.join(FORMATS)}" if unknown else
+                     f"name at least one mesh format of {','.join(FORMATS)}")
+  return formats
+
+
+def file_names(formats=DEFAULT_FORMATS, preview: bool = True
+               ) -> tuple[str, ...]:
+  """The files `save` writes with these formats, result.json last."""
+  formats = check_formats(formats)
+  meshes = [f"{part}.{fmt}" for fmt in formats if fmt != "glb"
+            for part in ("mesh", "uncertain")]
+  return (*meshes, *(["scene.glb"] if "glb" in formats else []),
+          lookup.LABELS_FILE, lookup.POINTS_FILE,
+          *(["preview.png"] if preview else []), "result.json")
+
+
+# A folder of the default formats, preview included.
+FILES = file_names()
+
+
+def is_complete(folder: str | os.PathLike, formats=DEFAULT_FORMATS,
+                preview: bool = True) -> bool:
+  """Whether `folder` holds every file `save` writes with these options.
+
+  A folder is written whole, so `result.json` means it is complete; the
+  other names tell whether it was written with these formats (a folder of
+  other formats, or of an older jaxsc, is not).
+  """
+  folder = pathlib.Path(folder)
+  return all((folder / name).is_file()
+             for name in file_names(formats, preview))
 
 
 def versions() -> dict[str, str]:

@@ -333,23 +333,39 @@ def _points_f32(points) -> np.ndarray:
 
 
 def write_cloud(path: str | os.PathLike, points, *,
-                pcd_data: str = "binary") -> None:
+                pcd_data: str = "binary",
+                properties: dict[str, np.ndarray] | None = None) -> None:
   """Writes an `(n, 3)` cloud as float32; the format follows the suffix.
 
   Args:
     path: `.ply` (binary little endian), `.pcd`, `.xyz` or `.npy`.
     points: `(n, 3)` coordinates.
     pcd_data: "ascii" or "binary", the PCD DATA kind.
+    properties: PLY only: more per-point float32 vertex properties,
+      `{name: (n,) values}`, after x, y, z (e.g. a probability).
   """
   path = pathlib.Path(path)
   points = _points_f32(points)
   suffix = path.suffix.lower()
   n = len(points)
+  if properties and suffix != ".ply":
+    raise ValueError(f"properties: only PLY files hold them, not {path}")
   if suffix == ".ply":
+    columns = {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2]}
+    for name, values in (properties or {}).items():
+      values = np.asarray(values, np.float32)
+      if name in columns or not name.isidentifier() or values.shape != (n,):
+        raise ValueError(f"properties: {name!r} must be a new identifier "
+                         f"with ({n},) values, got shape {values.shape}")
+      columns[name] = values
+    rows = np.empty(n, [(name, "<f4") for name in columns])
+    for name, values in columns.items():
+      rows[name] = values
     head = ("ply\nformat binary_little_endian 1.0\n"
-            f"element vertex {n}\nproperty float x\nproperty float y\n"
-            "property float z\nend_header\n")
-    data = head.encode() + points.astype("<f4").tobytes()
+            f"element vertex {n}\n"
+            + "".join(f"property float {name}\n" for name in columns)
+            + "end_header\n")
+    data = head.encode() + rows.tobytes()
   elif suffix == ".pcd":
     if pcd_data not in ("ascii", "binary"):
       raise ValueError(f"pcd_data must be 'ascii' or 'binary', got "

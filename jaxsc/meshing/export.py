@@ -2,9 +2,9 @@
 
 Every file is written to a temporary name in its target directory and then
 renamed, so readers never see a partial file. Formats follow the suffix:
-PLY, OBJ, OFF and GLB for one mesh; GLB for the scene, where the uncertain
-region is its own node with a red, alpha-blended, double-sided material, so
-glTF viewers show the occupied mesh through it.
+PLY, OBJ, OFF, STL (binary) and GLB for one mesh; GLB for the scene, where
+the uncertain region is its own node with a red, alpha-blended, double-sided
+material, so glTF viewers show the occupied mesh through it.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from trimesh.visual.material import PBRMaterial
 
 from jaxsc import atomic
 
-MESH_FORMATS = ("ply", "obj", "off", "glb")
+MESH_FORMATS = ("ply", "obj", "off", "stl", "glb")
 
 OCCUPIED_RGBA = (178, 178, 178, 255)
 UNCERTAIN_RGBA = (255, 0, 0, 96)
@@ -33,7 +33,7 @@ def _suffix(path, allowed) -> str:
 
 
 def write_mesh(path, mesh: trimesh.Trimesh) -> None:
-  """Writes one mesh; the format follows the suffix (.ply/.obj/.off/.glb).
+  """Writes one mesh; the format follows the suffix (`MESH_FORMATS`).
 
   Args:
     path: output file.

@@ -14,6 +14,7 @@ of points and the float32 result, never the 16.7 M x 3 point array.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Callable
 
 import jax
@@ -88,6 +89,51 @@ class VoxelGrid:
     r = self.resolution
     ijk = np.stack(np.unravel_index(flat_index, (r, r, r)), axis=-1)
     return self.index_to_points(ijk).astype(np.float32)
+
+
+def interpolate(values, index, outside: float) -> np.ndarray:
+  """Trilinear interpolation of a voxel-centre grid at fractional indices.
+
+  The grid is taken as padded by one layer of voxels holding `outside` on
+  every side, as marching cubes pads it (`marching.PAD_VALUE`), so the
+  interpolated field crosses a level where the grid's mesh does: on the
+  mesh's vertices that lie on grid edges (all but the points marching
+  cubes adds inside ambiguous cells) it equals the level. Points more than
+  one voxel beyond the grid get `outside`.
+
+  Args:
+    values: `(r, r, r)` field indexed `[x, y, z]`.
+    index: `(n, 3)` finite index coordinates (`VoxelGrid.index_to_points`
+      maps them to the grid's frame).
+    outside: the value of the padding voxels.
+
+  Returns:
+    `(n,)` float64 interpolated values.
+  """
+  values = np.asarray(values)
+  index = np.asarray(index, np.float64)
+  if values.ndim != 3 or len(set(values.shape)) != 1:
+    raise ValueError(f"values: expected a cubic (r, r, r) grid, got shape "
+                     f"{values.shape}")
+  if index.ndim != 2 or index.shape[1] != 3:
+    raise ValueError(f"index: expected (n, 3), got shape {index.shape}")
+  if not np.isfinite(index).all():
+    raise ValueError("index: contains NaN or infinite entries")
+  r = values.shape[0]
+  # Far outside: every corner is padding (and int64 cannot overflow).
+  index = np.clip(index, -2.0, r + 1.0)
+  base = np.floor(index).astype(np.int64)
+  frac = index - base
+  out = np.zeros(len(index))
+  for corner in itertools.product((0, 1), repeat=3):
+    at = base + np.asarray(corner)
+    weight = np.prod(np.where(np.asarray(corner, bool), frac, 1.0 - frac),
+                     axis=1)
+    valid = ((at >= 0) & (at < r)).all(axis=1)
+    inside = np.clip(at, 0, r - 1)
+    value = values[inside[:, 0], inside[:, 1], inside[:, 2]]
+    out += weight * np.where(valid, value, outside)
+  return out
 
 
 def evaluate_grid(fn: Callable, *, resolution: int = 128,

@@ -13,7 +13,8 @@ import pytest
 from jaxsc.completion import model as model_lib
 from jaxsc.io import clouds
 
-_FILES = ("mesh.ply", "uncertain.ply", "scene.glb", "result.json")
+_FILES = ("mesh.ply", "uncertain.ply", "scene.glb", "labels.npz",
+          "uncertain_points.ply", "result.json")
 
 
 def _inputs(folder, count):

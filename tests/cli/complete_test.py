@@ -129,7 +129,8 @@ def test_outputs_and_the_upright_assumption(tmp_path, model_path, view,
   assert code == 0
   folder = tmp_path / "out" / "scan"
   assert sorted(p.name for p in folder.iterdir()) == [
-    "mesh.ply", "preview.png", "result.json", "scene.glb", "uncertain.ply"]
+    "labels.npz", "mesh.ply", "preview.png", "result.json", "scene.glb",
+    "uncertain.ply", "uncertain_points.ply"]
   summary = json.loads((folder / "result.json").read_text())
   assert summary["frame"]["output"] == "gravity-aligned"
   assert any("assumed an upright camera" in w for w in summary["warnings"])

@@ -39,7 +39,8 @@ def test_demo_writes_both_views_and_prints_metrics(tmp_path, model_path,
   assert code == 0
   for name, _ in demo.VIEWS:
     assert sorted(p.name for p in (tmp_path / name).iterdir()) == [
-      "mesh.ply", "result.json", "scene.glb", "uncertain.ply"]
+      "labels.npz", "mesh.ply", "result.json", "scene.glb", "uncertain.ply",
+      "uncertain_points.ply"]
   rows = {line.split()[0]: line.split()
           for line in capsys.readouterr().out.splitlines()
           if line.startswith("handle_")}

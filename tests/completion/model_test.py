@@ -213,7 +213,8 @@ def test_cleanup_and_input_errors(model, view):
 def test_save_writes_every_file(first, tmp_path):
   written = first.save(tmp_path / "out", preview=False)
   names = sorted(p.name for p in written)
-  assert names == ["mesh.ply", "result.json", "scene.glb", "uncertain.ply"]
+  assert names == ["labels.npz", "mesh.ply", "result.json", "scene.glb",
+                   "uncertain.ply", "uncertain_points.ply"]
   assert not list((tmp_path / "out").glob(".*"))
 
 

@@ -33,7 +33,7 @@ class ExportTest(parameterized.TestCase):
     self.uncertain.apply_translation((0.8, 0, 0))
     self.points = np.random.default_rng(0).uniform(-0.5, 0.5, (40, 3))
 
-  @parameterized.parameters("ply", "obj", "off", "glb")
+  @parameterized.parameters("ply", "obj", "off", "stl", "glb")
   def test_mesh_round_trip(self, suffix):
     path = os.path.join(self.dir, f"mesh.{suffix}")
     export.write_mesh(path, self.occupied)
@@ -71,7 +71,7 @@ class ExportTest(parameterized.TestCase):
 
   def test_rejects_unknown_suffix(self):
     with pytest.raises(ValueError, match="suffix"):
-      export.write_mesh(os.path.join(self.dir, "mesh.stl"), self.occupied)
+      export.write_mesh(os.path.join(self.dir, "mesh.xyz"), self.occupied)
     with pytest.raises(ValueError, match="suffix"):
       export.write_scene(os.path.join(self.dir, "scene.ply"), self.occupied)
 
