@@ -11,10 +11,12 @@ surface. Records:
   grasp_collisions_per_s_g{G}   grasps checked per second against the label
                                 grid (both regions, one lookup), G grasps
                                 per call, after warm-up
+  grasp_collisions_per_s_g4096_spacing10mm   the same with a 1 cm lattice
   grasp_point_collisions_per_s  grasps per second against the 3000 points
   grasp_samples_per_s           antipodal candidates sampled per second
   grasps_per_s                  candidates sampled and checked (grid,
                                 points, table) per second, end to end
+                                (`grasping.plan_grasps`)
 """
 
 import itertools
@@ -74,7 +76,9 @@ def run() -> list[dict]:
             "voxel_m": grid.voxel_size, "points": _POINTS,
             "lattice_points": len(grasping.BoxLattice.of(hand)),
             "spacing_m": grasping.collision.DEFAULT_SPACING,
-            "chunk": _CHUNK}
+            "chunk": _CHUNK,
+            # The machine may be shared: its load explains slow runs.
+            "load_average_1min": os.getloadavg()[0]}
   grasps = grasping.sample_grasps(mesh, hand, _SAMPLES, rng=rng,
                                   num_approaches=_APPROACHES)
   reps = int(np.ceil(max(_BATCHES) / len(grasps)))
@@ -95,6 +99,16 @@ def run() -> list[dict]:
       f"grasp_collisions_per_s_g{count}", count / seconds, "grasps/s",
       False, {**config, "grasps": count}))
   count = _BATCHES[2]
+  # A coarser lattice (1 cm) for comparison: fewer points, thinner regions
+  # may slip between them.
+  coarse_s, _ = common.time_call(lambda: grasping.grid_collisions(
+    hand, poses[:count], widths[:count], grid, spacing=0.01,
+    chunk_size=_CHUNK), iters=3)
+  records.append(common.record(
+    f"grasp_collisions_per_s_g{count}_spacing10mm", count / coarse_s,
+    "grasps/s", False,
+    {**config, "grasps": count, "spacing_m": 0.01,
+     "lattice_points": len(grasping.BoxLattice.of(hand, 0.01))}))
   point_s, _ = common.time_call(lambda: grasping.point_collisions(
     hand, poses[:count], widths[:count], points, chunk_size=_CHUNK), iters=3)
   records.append(common.record(
@@ -108,25 +122,19 @@ def run() -> list[dict]:
      "candidates": len(grasps)}))
 
   def plan():
-    candidates = grasping.sample_grasps(mesh, hand, _SAMPLES, rng=rng,
-                                        num_approaches=_APPROACHES)
-    hits = grasping.grid_collisions(hand, candidates.poses, candidates.widths,
-                                    grid, chunk_size=_CHUNK)
-    free = ~(hits["occupied"] | hits["uncertain"])
-    free &= ~grasping.point_collisions(hand, candidates.poses,
-                                       candidates.widths, points,
-                                       chunk_size=_CHUNK)
-    free &= ~grasping.table_collisions(hand, candidates.poses,
-                                       candidates.widths, 0.0)
-    return len(candidates), int(free.sum())
+    return grasping.plan_grasps(mesh, hand, 50, rng=rng, grid=grid,
+                                points=points, table_height=0.0,
+                                num_samples=_SAMPLES,
+                                num_approaches=_APPROACHES,
+                                chunk_size=_CHUNK)
 
   plan()
   plan_s, _ = common.time_call(plan, warmup=0, iters=3)
-  total, free = plan()
+  result = plan()
   records.append(common.record(
-    "grasps_per_s", total / plan_s, "grasps/s", False,
-    {**config, "candidates": total, "collision_free": free,
-     "target": 10_000}))
+    "grasps_per_s", result.num_candidates / plan_s, "grasps/s", False,
+    {**config, "candidates": result.num_candidates,
+     "kept": len(result.grasps), "target": 10_000}))
   return records
 
 

@@ -7,6 +7,8 @@ grids, point sets or any occupancy test.
   sampler      sample_grasps: antipodal candidates on a mesh (Embree rays)
   collision    batched jitted checks of the open hand against points,
                RegionGrid label grids, occupancy functions and the table
+  planner      plan_grasps, check_grasps: sample, check every obstacle,
+               keep the best that avoid the named ones
   evaluation   GroundTruth, evaluate_grasps: success and failure kinds
                (handle, collision, no_contact) on the true solid
 """
@@ -28,12 +30,14 @@ from jaxsc.grasping.evaluation import (
   evaluate_grasps,
 )
 from jaxsc.grasping.gripper import Grasps, Gripper, grasp_poses
+from jaxsc.grasping.planner import Plan, check_grasps, plan_grasps
 from jaxsc.grasping.sampler import friction_cosine, sample_grasps
 
 __all__ = [
   "FAILURES", "LABEL_REGIONS", "BoxLattice", "Grasps", "Gripper",
-  "GroundTruth", "Outcome", "RegionGrid", "evaluate_grasps",
+  "GroundTruth", "Outcome", "Plan", "RegionGrid", "check_grasps",
+  "evaluate_grasps",
   "friction_cosine", "function_collisions", "grasp_poses",
-  "grid_collisions", "index_to_frame", "point_collisions",
+  "grid_collisions", "index_to_frame", "plan_grasps", "point_collisions",
   "sample_grasps", "table_collisions",
 ]

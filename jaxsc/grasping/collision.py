@@ -181,13 +181,16 @@ class RegionGrid:
     up to a multiple of `multiple` voxels (at most the grid's), so that
     the grids of different views share a few shapes, hence compilations.
     """
-    marked = np.nonzero(self.bits)
     full = np.array(self.bits.shape)
-    if not len(marked[0]):
+    # Per axis, the slices holding any marked voxel (three reductions,
+    # cheaper than listing the voxels).
+    used = [np.flatnonzero(self.bits.any(axis=tuple({0, 1, 2} - {a})))
+            for a in range(3)]
+    if not len(used[0]):
       lo, hi = np.zeros(3, int), np.ones(3, int)
     else:
-      lo = np.array([m.min() for m in marked])
-      hi = np.array([m.max() for m in marked]) + 1
+      lo = np.array([u[0] for u in used])
+      hi = np.array([u[-1] for u in used]) + 1
     size = np.minimum(-(-(hi - lo) // multiple) * multiple, full)
     lo = np.minimum(lo, full - size)
     hi = lo + size

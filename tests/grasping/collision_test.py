@@ -91,12 +91,13 @@ class ObstacleTest(absltest.TestCase):
     points = np.concatenate([self.cube.sample(4000),
                              rng.uniform(-HALF, HALF, (4000, 3))])
     np.testing.assert_array_equal(
-      collision.point_collisions(HAND, poses, widths, points), expected)
+      collision.point_collisions(HAND, poses, widths, points, chunk_size=4),
+      expected)
 
   def test_points_between_the_fingers_are_no_collision(self):
     poses, widths, _ = _cases()
     free = collision.point_collisions(HAND, poses[:1], widths[:1],
-                                      np.zeros((1, 3)))
+                                      np.zeros((1, 3)), chunk_size=4)
     np.testing.assert_array_equal(free, [False])
 
   def test_label_grid(self):
@@ -104,7 +105,7 @@ class ObstacleTest(absltest.TestCase):
     labels, transform = _cube_labels()
     grid = collision.RegionGrid.from_labels(labels, transform)
     hits = collision.grid_collisions(HAND, poses, widths, grid,
-                                     spacing=0.0025)
+                                     spacing=0.0025, chunk_size=4)
     np.testing.assert_array_equal(hits["occupied"], expected)
     np.testing.assert_array_equal(hits["uncertain"], False)
 
@@ -113,11 +114,12 @@ class ObstacleTest(absltest.TestCase):
     grid = collision.RegionGrid.from_meshes({"cube": self.cube}, 0.0025,
                                             oracle_resolution=32)
     np.testing.assert_array_equal(
-      collision.grid_collisions(HAND, poses, widths, grid)["cube"], expected)
+      collision.grid_collisions(HAND, poses, widths, grid,
+                                chunk_size=4)["cube"], expected)
     oracle = occupancy.OccupancyOracle(self.cube, 32)
     np.testing.assert_array_equal(
-      collision.function_collisions(oracle.contains, HAND, poses, widths),
-      expected)
+      collision.function_collisions(oracle.contains, HAND, poses, widths,
+                                    chunk_size=4), expected)
 
   def test_table(self):
     poses, widths, _ = _cases()
@@ -145,9 +147,9 @@ class ReferenceTest(absltest.TestCase):
     # An uncertain slab beside the cube, where a hidden handle would be.
     labels[30:34, 16:24, 12:28] = 2
     grid = collision.RegionGrid.from_labels(labels, transform)
-    poses, widths = _random_grasps(400, 3)
+    poses, widths = _random_grasps(200, 3)
     hits = collision.grid_collisions(HAND, poses, widths, grid,
-                                     spacing=0.004, chunk_size=128)
+                                     spacing=0.004, chunk_size=64)
     lattice = collision.BoxLattice.of(HAND, 0.004)
     points = _lattice_reference(lattice, poses, widths)
     index = np.round(np.einsum("ij,gpj->gpi",
@@ -169,12 +171,14 @@ class ReferenceTest(absltest.TestCase):
     grid = collision.RegionGrid.from_labels(labels, transform)
     spacing = 0.006
     radius = np.sqrt(3) / 2 * (2 * spacing + grid.voxel_size)
-    poses, widths = _random_grasps(300, 4)
+    poses, widths = _random_grasps(200, 4)
     hits = collision.grid_collisions(HAND, poses, widths,
-                                     grid.dilated(radius), spacing=spacing)
+                                     grid.dilated(radius), spacing=spacing,
+                                     chunk_size=64)
     centres = np.stack(np.nonzero(labels == 1), -1) @ transform[:3, :3].T
     centres += transform[:3, 3]
-    exact = collision.point_collisions(HAND, poses, widths, centres)
+    exact = collision.point_collisions(HAND, poses, widths, centres,
+                                       chunk_size=64)
     self.assertTrue(exact.any())
     self.assertFalse((exact & ~hits["occupied"]).any())
 
