@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import common  # noqa: E402
 
 from jaxsc import grasping  # noqa: E402
+from jaxsc.completion import lookup  # noqa: E402
 from jaxsc.meshing.grid import VoxelGrid  # noqa: E402
 from jaxsc.shapes import mugs, occupancy  # noqa: E402
 
@@ -56,7 +57,7 @@ def _view():
   bounds = np.array([[-1.25] * 3, [1.25] * 3])
   net_to_output = np.diag([half, half, half, 1.0])
   net_to_output[2, 3] = lift
-  transform = grasping.index_to_frame(bounds, _RESOLUTION, net_to_output)
+  transform = lookup.index_to_output(bounds, _RESOLUTION, net_to_output)
   centres = VoxelGrid(_RESOLUTION).points(np.arange(_RESOLUTION ** 3))
   centres = centres * half + net_to_output[:3, 3]
   labels = occupancy.OccupancyOracle(mesh).contains(centres).astype(np.uint8)

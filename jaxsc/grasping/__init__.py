@@ -19,7 +19,6 @@ from jaxsc.grasping.collision import (
   RegionGrid,
   function_collisions,
   grid_collisions,
-  index_to_frame,
   point_collisions,
   table_collisions,
 )
@@ -38,6 +37,6 @@ __all__ = [
   "GroundTruth", "Outcome", "Plan", "RegionGrid", "check_grasps",
   "evaluate_grasps",
   "friction_cosine", "function_collisions", "grasp_poses",
-  "grid_collisions", "index_to_frame", "plan_grasps", "point_collisions",
+  "grid_collisions", "plan_grasps", "point_collisions",
   "sample_grasps", "table_collisions",
 ]

@@ -125,7 +125,8 @@ class RegionGrid:
     Args:
       labels: `(r0, r1, r2)` integer labels (0 free, 1 occupied, 2
         uncertain).
-      index_to_frame: `(4, 4)` voxel index -> frame (`index_to_frame()`).
+      index_to_frame: `(4, 4)` voxel index -> frame (a completion's
+        `completion.lookup.index_to_output`).
       regions: region name -> the label values it holds.
     """
     labels = np.asarray(labels)
@@ -233,28 +234,6 @@ def _inside(size: np.ndarray, spacing: float) -> np.ndarray:
   """`(k, 3)` lattice points strictly inside the box `[-size, size]`."""
   axes = [a[1:-1] for a in _axes(size, spacing)]
   return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-
-
-def index_to_frame(grid_bounds, resolution: int,
-                   net_to_output: np.ndarray | None = None) -> np.ndarray:
-  """Voxel index -> frame transform of a completion's label grid.
-
-  Args:
-    grid_bounds: `(2, 3)` net-frame corners of the grid's cube.
-    resolution: voxels per axis, `r`.
-    net_to_output: `(4, 4)` similarity from the net frame to the output
-      frame, or None to stay in the net frame.
-
-  Returns:
-    `(4, 4)` float64 taking `(i, j, k, 1)` to voxel centres.
-  """
-  bounds = np.asarray(grid_bounds, np.float64)
-  size = (bounds[1] - bounds[0]) / resolution
-  transform = np.diag([*size, 1.0])
-  transform[:3, 3] = bounds[0] + 0.5 * size
-  if net_to_output is not None:
-    transform = np.asarray(net_to_output, np.float64) @ transform
-  return transform
 
 
 def grid_collisions(gripper: Gripper, poses, widths, grid: RegionGrid, *,

@@ -4,6 +4,7 @@ import numpy as np
 import trimesh
 from absl.testing import absltest
 
+from jaxsc.completion import lookup
 from jaxsc.grasping import collision
 from jaxsc.grasping import gripper as gripper_lib
 from jaxsc.meshing.grid import VoxelGrid
@@ -41,7 +42,7 @@ def _cube_labels(resolution=40, padding=1.5, label=1):
   labels[np.ix_(inside, inside, inside)] = label
   bounds = np.array([[-1.25] * 3, [1.25] * 3])
   scale = np.diag([0.04, 0.04, 0.04, 1.0])
-  return labels, collision.index_to_frame(bounds, resolution, scale)
+  return labels, lookup.index_to_output(bounds, resolution, scale)
 
 
 def _random_grasps(count, seed, spread=0.06):
@@ -210,17 +211,6 @@ class RegionGridTest(absltest.TestCase):
       self.assertEqual(small.bits.shape, (side,) * 3)
       np.testing.assert_allclose(centres(small), centres(grid))
     self.assertEqual(grid.cropped(multiple=64).bits.shape, (40, 40, 40))
-
-
-class IndexToFrameTest(absltest.TestCase):
-
-  def test_matches_the_voxel_centres_of_meshing(self):
-    bounds = np.array([[-1.25] * 3, [1.25] * 3])
-    transform = collision.index_to_frame(bounds, 16)
-    index = np.array([[0, 3, 15, 1.0]])
-    np.testing.assert_allclose((transform @ index.T).T[0, :3],
-                               VoxelGrid(16, 1.5).index_to_points(
-                                 index[0, :3]))
 
 
 if __name__ == "__main__":
