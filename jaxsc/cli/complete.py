@@ -4,12 +4,20 @@ r"""`jaxsc complete`: complete your own depth data.
   jaxsc complete depth.png --intrinsics 582.7 582.7 320.8 245.3 \
       --mask mask.png --extrinsic pose.json -o out/
   jaxsc complete captures/ --remove_plane --cluster --units mm -o out/
+  jaxsc complete depth.png --intrinsics camera_info.yaml --depth_scale 1000 \
+      --pose 0.5 0 0.4 0.6272 0.6272 -0.3265 -0.3265 -o out/
 
 INPUT is a point cloud in the camera frame (OpenCV axes: x right, y down,
 z forward; .ply, .pcd, .xyz, .npy/.npz (n, 3)) or a depth image (16-bit
-.png in millimetres, or .npy (h, w) float in --units) with --intrinsics.
+.png in millimetres, or .npy (h, w) float in --units; --depth_scale for
+other depth units) with --intrinsics: numbers, or a JSON/YAML file (ROS
+camera_info, Open3D, pyrealsense2), whose lens distortion is undone.
+The camera's orientation: --extrinsic (4x4), --pose (TF: x y z qx qy qz
+qw), --gravity (pointing down) or --accelerometer (reads +g up).
 Several inputs or a directory run as one batch; a `<stem>.json` sidecar
-beside an input may hold its `intrinsics`, `camera_to_world` and `mask`.
+beside an input may hold its `intrinsics`, `camera_to_world` and `mask`;
+in a directory `<stem>_mask.png` is the mask of `<stem>.png`, and colour
+images are skipped with a note.
 Each input writes OUT/<stem>/: mesh.ply, uncertain.ply, scene.glb (the
 meshes of --formats), labels.npz (label and probability grids with their
 grid-to-output transform), uncertain_points.ply, preview.png and
@@ -33,7 +41,8 @@ from jaxsc.cli import command
 from jaxsc.completion import methods
 
 # Flags that take several numbers: `--intrinsics 1 2 3 4`.
-VECTOR_FLAGS = ("intrinsics", "extrinsic", "gravity", "crop")
+VECTOR_FLAGS = ("intrinsics", "extrinsic", "pose", "gravity",
+                "accelerometer", "crop")
 COMMAND = command.Command("complete", __doc__, args=True,
                           vector_flags=VECTOR_FLAGS)
 _define = COMMAND.define
@@ -71,16 +80,39 @@ _UNITS = _define("enum", "units", "m",
                  enum_values=["m", "cm", "mm"])
 _INTRINSICS = _define("string", "intrinsics", None,
                       "depth camera: fx fy cx cy, the 9 numbers of a 3x3 K, "
-                      "or a JSON/text file")
+                      "or a file: JSON/YAML (jaxsc's, ROS camera_info, "
+                      "Open3D PinholeCameraIntrinsic, pyrealsense2 fx fy "
+                      "ppx ppy; plumb_bob / rational_polynomial distortion "
+                      "is undone, other models refused) or text")
+_DEPTH_SCALE = _define("float", "depth_scale", None,
+                       "depth image units per metre: 1000 for millimetres, "
+                       "5000 for TUM RGB-D (the inverse of RealSense's "
+                       "get_depth_scale()); default: 16-bit PNG and uint16 "
+                       ".npy in millimetres, float .npy in --units")
 _MASK = _define("string", "mask", None,
                 "object mask image of a single depth input (non-zero = "
                 "object)")
 _EXTRINSIC = _define("string", "extrinsic", None,
                      "camera_to_world pose in a z-up world: 16 (4x4) or 12 "
                      "(3x4) numbers, or a JSON/NPY/text file")
+_POSE = _define("string", "pose", None,
+                "camera_to_world as TF gives it: x y z qx qy qz qw "
+                "(translation in --units, quaternion scalar last), the "
+                "pose of the camera's optical frame (OpenCV axes) in a z-up "
+                "world, e.g. `tf2_echo world camera_depth_optical_frame`; "
+                "instead of --extrinsic")
 _GRAVITY = _define("string", "gravity", None,
-                   "gravity in camera coordinates, 3 numbers (an IMU "
-                   "reading)")
+                   "gravity in camera coordinates, pointing DOWN (towards "
+                   "the floor), 3 numbers of any length: 0 1 0 for an "
+                   "upright camera (image rows point down). An "
+                   "accelerometer reads the opposite: give a raw reading "
+                   "as --accelerometer")
+_ACCELEROMETER = _define("string", "accelerometer", None,
+                         "accelerometer reading at rest in camera (optical) "
+                         "coordinates, ax ay az in m/s^2: it reads +g "
+                         "pointing UP, so gravity is its negation; its "
+                         "magnitude must be 9.81 +- 1.5; instead of "
+                         "--gravity")
 _CROP = _define("string", "crop", None,
                 "keep points in the box lo_x lo_y lo_z hi_x hi_y hi_z of the "
                 "output frame (--frame)")
@@ -119,11 +151,14 @@ def split_values(text: str | None) -> list[str] | None:
   return parts if all(command.is_number(p) for p in parts) else [text]
 
 
-def expand_inputs(args: list[str]) -> list[pathlib.Path]:
+def expand_inputs(args: list[str], notes: list[str] | None = None
+                  ) -> list[pathlib.Path]:
   """Input paths, each directory replaced by its input files (sorted).
 
-  Sidecars (`.json`) and masks (`*_mask.*`) inside a directory are not
-  inputs. Missing paths are kept; they fail one by one.
+  Sidecars (`.json`), masks (`*_mask.*`, each its depth image's) and colour
+  images inside a directory are not inputs (`capture.folder_inputs`); a
+  line per directory with colour images goes to `notes`. Missing paths are
+  kept; they fail one by one.
   """
   from jaxsc.io import capture
 
@@ -133,10 +168,49 @@ def expand_inputs(args: list[str]) -> list[pathlib.Path]:
     if not path.is_dir():
       out.append(path)
       continue
-    out.extend(sorted(p for p in path.iterdir() if p.is_file()
-                      and p.suffix.lower() in capture.INPUT_SUFFIXES
-                      and not p.stem.endswith("_mask")))
+    inputs, colour = capture.folder_inputs(path)
+    out.extend(inputs)
+    if colour and notes is not None:
+      names = ", ".join(p.name for p in colour[:3])
+      more = f" and {len(colour) - 3} more" if len(colour) > 3 else ""
+      notes.append(f"{path}: skipped {len(colour)} colour image(s) "
+                   f"({names}{more}): depth images are 16-bit")
   return out
+
+
+def load_flags() -> dict:
+  """The capture flags as `capture.load_capture` keyword arguments.
+
+  Raises:
+    app.UsageError: for two orientations at once (--extrinsic, --pose,
+      --gravity, --accelerometer), a quaternion that is not unit, an
+      accelerometer reading that is not gravity, a bad --depth_scale.
+  """
+  from jaxsc.io import camera, depth
+  from jaxsc.io.errors import InputError
+
+  given = [f"--{flag.name}" for flag in (_EXTRINSIC, _POSE, _GRAVITY,
+                                         _ACCELEROMETER)
+           if flag.value is not None]
+  if len(given) > 1:
+    raise app.UsageError(f"{' and '.join(given)} each give the camera's "
+                         f"orientation: give one")
+  pose, gravity = split_values(_EXTRINSIC.value), split_values(
+    _GRAVITY.value)
+  try:
+    if _POSE.value is not None:
+      pose = camera.pose_from_tf(split_values(_POSE.value))
+    if _ACCELEROMETER.value is not None:
+      gravity = camera.gravity_from_accelerometer(
+        split_values(_ACCELEROMETER.value))
+    depth.check_depth_scale(_DEPTH_SCALE.value)
+  except InputError as err:
+    raise app.UsageError(str(err)) from None
+  except ValueError as err:
+    raise app.UsageError(f"--depth_scale: {err}") from None
+  return dict(units=_UNITS.value, intrinsics=split_values(_INTRINSICS.value),
+              mask=_MASK.value, camera_to_world=pose, gravity=gravity,
+              depth_scale=_DEPTH_SCALE.value)
 
 
 def output_names(paths: list[pathlib.Path]) -> list[str]:
@@ -217,6 +291,7 @@ def _captures(paths, names, log, counts):
   from jaxsc.io.errors import InputError
 
   out = pathlib.Path(_OUTPUT.value)
+  load_kwargs = load_flags()
   for path, name in zip(paths, names, strict=True):
     if _SKIP.value and result_lib.is_complete(out / name, _formats(),
                                               _PREVIEW.value):
@@ -224,10 +299,7 @@ def _captures(paths, names, log, counts):
       continue
     start = time.perf_counter()
     try:
-      loaded = capture.load_capture(
-        path, units=_UNITS.value, intrinsics=split_values(_INTRINSICS.value),
-        mask=_MASK.value, camera_to_world=split_values(_EXTRINSIC.value),
-        gravity=split_values(_GRAVITY.value))
+      loaded = capture.load_capture(path, **load_kwargs)
     except InputError as err:
       log.error(str(err))
       counts["failed"] += 1
@@ -298,13 +370,18 @@ def complete_files(args: list[str]) -> int:
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
-  paths = expand_inputs(args)
+  notes = []
+  paths = expand_inputs(args, notes)
   if not paths:
     raise app.UsageError(f"no input files in {args}")
   if _MASK.value is not None and len(paths) > 1:
     raise app.UsageError("--mask is for a single input; give batches their "
-                         "masks in sidecar JSON files")
+                         "masks in sidecar JSON files (or <stem>_mask.png "
+                         "beside each depth image)")
+  load_flags()  # usage errors before the model loads
   log = _Log(COMMAND.quiet.value)
+  for note in notes if not log.quiet else ():
+    _stderr(f"note: {note}")
   unit_scale = capture.UNITS[_UNITS.value]
   kwargs = _settings_kwargs(_cleanup(unit_scale))
   _formats()  # a usage error before the model loads

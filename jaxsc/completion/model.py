@@ -259,7 +259,8 @@ class Model:
     """Completes one view.
 
     Args:
-      points: `(n, 3)` camera-frame cloud (OpenCV axes) in `units`; or
+      points: `(n, 3)` camera-frame cloud (OpenCV axes) in `units`, also
+        an Open3D or trimesh `PointCloud` (duck-typed); or
       depth: `(h, w)` z-depth, float in `units` or uint16 millimetres,
         with `intrinsics` (`Intrinsics`, `(fx, fy, cx, cy)` or a 3x3 K)
         and an optional `(h, w)` bool `mask`.

@@ -101,7 +101,8 @@ def to_capture(item, units: str) -> capture_lib.Capture:
 
   Args:
     item: a `Capture`, or a mapping with keys of `INPUT_KEYS`: exactly one
-      of `points` `(n, 3)` and `depth` `(h, w)`, and the rest optional.
+      of `points` (an `(n, 3)` array, or an Open3D or trimesh point cloud:
+      `capture.points_array`) and `depth` `(h, w)`, and the rest optional.
     units: the unit of a mapping's lengths.
 
   Returns:

@@ -2,13 +2,19 @@
 
 Intrinsics come as 4 numbers `fx fy cx cy`, 9 numbers (a row-major 3x3 K),
 or a file: JSON (`{"fx", "fy", "cx", "cy"[, "width", "height"]}` or
-`{"K": [[...]]}`, also nested under "intrinsics"), `.npy` or text with 4 or
-9 numbers. The image size is always the depth image's.
+`{"K": [[...]]}`, also nested under "intrinsics"), Open3D, ROS
+`camera_info` and pyrealsense2 layouts in JSON or YAML (`io.calibration`),
+`.npy` or text with 4 or 9 numbers. The image size is always the depth
+image's. `parse_camera` also returns the lens distortion a file states
+(`io.lens`); `parse_intrinsics` refuses a distorted lens rather than drop
+its coefficients.
 
 A camera pose is `camera_to_world` (the camera's pose in a z-up world, as
 CONVENTIONS.md names it): 16 numbers (4x4), 12 numbers (the top 3x4 rows),
-or a file (JSON list or `{"camera_to_world": ...}`, `.npy`, text). Gravity
-is a 3-vector pointing down in camera coordinates (an IMU reading).
+a file (JSON list or `{"camera_to_world": ...}`, `.npy`, text), or a TF
+translation and quaternion `x y z qx qy qz qw` (`pose_from_tf`). Gravity is
+a 3-vector pointing **down** in camera coordinates; an accelerometer at
+rest reads the opposite, +g pointing up (`gravity_from_accelerometer`).
 
 A sidecar is `<stem>.json` beside an input file (`view_007.json` beside
 `view_007.ply`), with optional keys `intrinsics` (the JSON form above),
@@ -28,11 +34,17 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from jaxsc.geometry import cameras
+from jaxsc.io import calibration, lens
 from jaxsc.io.errors import InputError
 
 # A rotation whose columns are orthonormal to this tolerance is rigid; the
-# slack admits poses printed with 4-5 significant digits.
+# slack admits poses printed with 4-5 significant digits. A quaternion's
+# norm gets the same slack before it is normalised.
 _RIGID_TOLERANCE = 1e-3
+# Standard gravity, and how far an accelerometer at rest may read from it
+# (sensor bias and scale error, small motions), m/s^2.
+STANDARD_GRAVITY = 9.81
+ACCELEROMETER_TOLERANCE = 1.5
 
 
 def _flat(spec, source: str) -> np.ndarray:
@@ -46,14 +58,7 @@ def _flat(spec, source: str) -> np.ndarray:
 
 def _numbers(values, source: str) -> np.ndarray:
   """Floats from a sequence of numbers or numeric strings."""
-  try:
-    out = np.asarray([float(v) for v in values], np.float64)
-  except (TypeError, ValueError, OverflowError):
-    raise InputError(source, f"expected numbers, got {list(values)!r}"
-                     ) from None
-  if not np.isfinite(out).all():
-    raise InputError(source, "contains NaN or infinite numbers")
-  return out
+  return calibration.numbers(values, source)
 
 
 def _is_path(spec) -> bool:
@@ -82,6 +87,8 @@ def _load_file(path, source: str):
     # nesting ("[[[[...").
     except (ValueError, RecursionError) as err:
       raise InputError(path, f"corrupt JSON ({err})") from None
+  if path.suffix.lower() in calibration.YAML_SUFFIXES:
+    return calibration.load_yaml(path)
   if path.suffix.lower() == ".npy":
     from jaxsc.io import clouds
 
@@ -97,20 +104,46 @@ def _load_file(path, source: str):
 
 def parse_intrinsics(spec, width: int, height: int,
                      source: str = "--intrinsics") -> cameras.Intrinsics:
-  """Intrinsics from any accepted form, for an image of the given size.
+  """Pinhole intrinsics from any accepted form, for an image of the size.
 
   Args:
-    spec: an `Intrinsics`; 4 or 9 numbers (or numeric strings); a `(3, 3)`
-      array; a mapping (the JSON form); or a file path.
+    spec: see `parse_camera`.
     width, height: the depth image's size in pixels.
     source: the name of the spec in errors.
 
   Returns:
     The intrinsics, of size `width` x `height`.
+
+  Raises:
+    InputError: also if the spec states a lens distortion (read it with
+      `parse_camera`, which returns it, rather than drop it).
+  """
+  intrinsics, distortion = parse_camera(spec, width, height, source)
+  if distortion is not None:
+    raise InputError(source, f"the camera has lens distortion "
+                     f"({distortion.model}); parse_camera returns it")
+  return intrinsics
+
+
+def parse_camera(spec, width: int, height: int,
+                 source: str = "--intrinsics"
+                 ) -> tuple[cameras.Intrinsics, lens.Distortion | None]:
+  """Intrinsics and lens distortion from any accepted form.
+
+  Args:
+    spec: an `Intrinsics`; 4 or 9 numbers (or numeric strings); a `(3, 3)`
+      array; a mapping (any layout `calibration.read_mapping` reads); or a
+      file path (JSON, YAML, NPY or text).
+    width, height: the depth image's size in pixels.
+    source: the name of the spec in errors.
+
+  Returns:
+    intrinsics: the pinhole part, of size `width` x `height`.
+    distortion: the lens distortion, or None (none stated, or all zero).
   """
   if isinstance(spec, cameras.Intrinsics):
     return _resized(spec.fx, spec.fy, spec.cx, spec.cy, width, height,
-                    source, (spec.width, spec.height))
+                    source, (spec.width, spec.height)), None
   if isinstance(spec, Mapping):
     return _from_mapping(spec, width, height, source)
   if _is_path(spec):
@@ -118,45 +151,27 @@ def parse_intrinsics(spec, width: int, height: int,
     loaded = _load_file(path, source)
     if isinstance(loaded, Mapping):
       return _from_mapping(loaded, width, height, os.fspath(path))
-    return parse_intrinsics(_flat(loaded, os.fspath(path)), width, height,
-                            os.fspath(path))
+    if loaded is None or isinstance(loaded, str | bytes):
+      raise InputError(path, "holds no intrinsics (expected numbers or an "
+                       "object with fx, fy, cx, cy or K)")
+    return parse_camera(_flat(loaded, os.fspath(path)), width, height,
+                        os.fspath(path))
   values = _numbers(_flat(spec, source), source)
   if values.size == 4:
-    return _resized(*values, width, height, source, None)
+    return _resized(*values, width, height, source, None), None
   if values.size == 9:
     K = values.reshape(3, 3)  # noqa: N806 - the textbook name
-    if abs(K[0, 1]) > 1e-9 or not np.allclose(K[2], (0.0, 0.0, 1.0)):
-      raise InputError(source, "a 3x3 K must have zero skew and last row "
-                       "0 0 1")
+    calibration.check_K(K, source)
     return _resized(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height,
-                    source, None)
+                    source, None), None
   raise InputError(source, f"expected 4 numbers (fx fy cx cy), 9 (a 3x3 K) "
                    f"or a file, got {values.size} numbers")
 
 
-def _from_mapping(spec: Mapping, width, height, source) -> cameras.Intrinsics:
-  if "intrinsics" in spec and isinstance(spec["intrinsics"], Mapping):
-    spec = spec["intrinsics"]
-  size = None
-  if "width" in spec or "height" in spec:
-    try:
-      size = (int(spec["width"]), int(spec["height"]))
-    except (KeyError, TypeError, ValueError, OverflowError):
-      raise InputError(source, "intrinsics need both width and height, as "
-                       "integers") from None
-  if "K" in spec:
-    K = _numbers(_flat(spec["K"], source), source)  # noqa: N806
-    if K.size != 9:
-      raise InputError(source, f"K must have 9 numbers, got {K.size}")
-    K = K.reshape(3, 3)  # noqa: N806
-    values = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-  else:
-    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in spec]
-    if missing:
-      raise InputError(source, f"intrinsics lack {missing}; give fx, fy, "
-                       "cx, cy or K")
-    values = _numbers([spec[k] for k in ("fx", "fy", "cx", "cy")], source)
-  return _resized(*values, width, height, source, size)
+def _from_mapping(spec: Mapping, width, height, source):
+  calib = calibration.read_mapping(spec, source)
+  return _resized(calib.fx, calib.fy, calib.cx, calib.cy, width, height,
+                  source, calib.size), calib.distortion
 
 
 def _resized(fx, fy, cx, cy, width, height, source, size
@@ -242,6 +257,78 @@ def parse_gravity(spec, source: str = "--gravity") -> np.ndarray:
   if norm < 1e-9:
     raise InputError(source, "gravity has zero length")
   return values / norm
+
+
+def pose_from_tf(spec, source: str = "--pose") -> np.ndarray:
+  """A `camera_to_world` from a TF translation and quaternion.
+
+  TF's order, as `tf2_echo world camera_depth_optical_frame` prints the
+  camera's pose in the world: translation `x y z`, then the quaternion
+  `qx qy qz qw` (scalar last). The camera frame must be the optical frame
+  (OpenCV axes), not ROS's x-forward `camera_link`.
+
+  Args:
+    spec: 7 numbers (or numeric strings).
+    source: the name of the spec in errors.
+
+  Returns:
+    `(4, 4)` float64 rigid transform; its translation in the input's units.
+
+  Raises:
+    InputError: for a count other than 7, or a quaternion whose norm is
+      off 1 by more than 1e-3 (smaller deviations, rounding in a printed
+      pose, are normalised away).
+  """
+  values = _numbers(_flat(spec, source), source)
+  if values.size != 7:
+    raise InputError(source, f"expected 7 numbers x y z qx qy qz qw (TF "
+                     f"order, quaternion scalar last), got {values.size}")
+  norm = float(np.linalg.norm(values[3:]))
+  if abs(norm - 1.0) > _RIGID_TOLERANCE:
+    raise InputError(source, f"the quaternion qx qy qz qw = "
+                     f"{' '.join(f'{v:g}' for v in values[3:])} has norm "
+                     f"{norm:.6g}, not 1: not a rotation (is the order x y z "
+                     f"w, scalar last?)")
+  x, y, z, w = values[3:] / norm
+  pose = np.eye(4)
+  pose[:3, :3] = [
+    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+  pose[:3, 3] = values[:3]
+  return pose
+
+
+def gravity_from_accelerometer(spec, source: str = "--accelerometer"
+                               ) -> np.ndarray:
+  """Gravity from an accelerometer reading at rest, in camera coordinates.
+
+  An accelerometer at rest measures the support force: +g pointing **up**.
+  Gravity is the opposite vector.
+
+  Args:
+    spec: 3 numbers (or numeric strings), m/s^2, in the camera's optical
+      frame (rotate an IMU's own axes into it first).
+    source: the name of the spec in errors.
+
+  Returns:
+    `(3,)` float64 unit gravity (pointing down) in camera coordinates.
+
+  Raises:
+    InputError: unless the reading's magnitude is 9.81 +- 1.5 m/s^2 (a
+      moving sensor, or a reading in g or another unit).
+  """
+  values = _numbers(_flat(spec, source), source)
+  if values.size != 3:
+    raise InputError(source, f"expected 3 numbers ax ay az (m/s^2, camera "
+                     f"coordinates), got {values.size}")
+  norm = float(np.linalg.norm(values))
+  if abs(norm - STANDARD_GRAVITY) > ACCELEROMETER_TOLERANCE:
+    raise InputError(source, f"the reading has magnitude {norm:.4g} m/s^2; "
+                     f"at rest it must be {STANDARD_GRAVITY} +- "
+                     f"{ACCELEROMETER_TOLERANCE} (is it in m/s^2, and was "
+                     f"the sensor still?)")
+  return -values / norm
 
 
 # ---------------------------------------------------------------- sidecars

@@ -111,3 +111,46 @@ def test_corrupt_sidecar_names_itself(tmp_path):
   with pytest.raises(InputError, match="corrupt JSON") as err:
     camera.read_sidecar(tmp_path / "v.ply")
   assert str(err.value).startswith(str(tmp_path / "v.json"))
+
+
+def test_tf_pose_matches_scipy_and_normalises_rounding():
+  from scipy.spatial.transform import Rotation
+
+  pose = _pose()
+  quat = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x y z w, as TF
+  tf = [*pose[:3, 3], *quat]
+  np.testing.assert_allclose(camera.pose_from_tf(tf), pose, atol=1e-12)
+  # A printed pose (4 digits) is off 1 by ~1e-4: normalised, rigid.
+  rounded = camera.pose_from_tf([f"{v:.4f}" for v in tf])
+  camera.check_rigid(rounded, "rounded")
+  np.testing.assert_allclose(rounded, pose, atol=1e-3)
+  # The identity quaternion is scalar last.
+  np.testing.assert_allclose(camera.pose_from_tf([1, 2, 3, 0, 0, 0, 1]),
+                             [[1, 0, 0, 1], [0, 1, 0, 2], [0, 0, 1, 3],
+                              [0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize("values,problem", [
+  ([0, 0, 0, 0, 0, 0, 1.01], "norm 1.01, not 1"),
+  ([0, 0, 0, 0.5, 0.5, 0.5, 0.4], "norm 0.9539"),
+  ([0, 0, 0, 0, 0, 0, 0], "norm 0, not 1"),
+  ([0, 0, 0, 1], "expected 7 numbers"),
+  ([0, 0, 0, 0, 0, 0, "w"], "expected numbers"),
+])
+def test_bad_tf_poses(values, problem):
+  with pytest.raises(InputError, match=problem) as err:
+    camera.pose_from_tf(values)
+  assert str(err.value).startswith("--pose: ")
+
+
+def test_accelerometer_reads_up_so_gravity_is_its_negation():
+  # An upright camera's accelerometer reads -y (image up) at rest.
+  np.testing.assert_allclose(
+    camera.gravity_from_accelerometer(["0", "-9.79", "0.1"]),
+    -np.array([0, -9.79, 0.1]) / np.hypot(9.79, 0.1))
+  for reading, norm in (([0, -1.0, 0], "1 m/s"), ([0, 0, 11.5], "11.5")):
+    with pytest.raises(InputError, match=f"magnitude {norm}") as err:
+      camera.gravity_from_accelerometer(reading)
+    assert str(err.value).startswith("--accelerometer: ")
+  with pytest.raises(InputError, match="expected 3"):
+    camera.gravity_from_accelerometer([9.81])

@@ -138,3 +138,110 @@ def test_backprojection_matches_the_camera_model(view):
                              intrinsics=view.intrinsics)
   expected, _ = cameras.backproject(view.depth, view.intrinsics)
   np.testing.assert_allclose(got.points, expected)
+
+
+def test_mask_beside_a_depth_image_is_paired(tmp_path, view):
+  _write_depth(tmp_path, view)  # d.png and d_mask.png
+  got = capture.load_capture(tmp_path / "d.png", intrinsics=_intrinsics(view))
+  assert len(got.points) == len(_object(view))
+  # An explicit mask wins over the pair.
+  everything = np.full(view.depth.shape, 255, np.uint8)
+  Image.fromarray(everything).save(tmp_path / "all.png")
+  full = capture.load_capture(tmp_path / "d.png", intrinsics=_intrinsics(view),
+                              mask=tmp_path / "all.png")
+  assert len(full.points) == len(view.points_cam)
+  # A cloud has no mask, so a *_mask.png beside it is no error.
+  clouds.write_cloud(tmp_path / "v.ply", _object(view))
+  Image.fromarray(everything).save(tmp_path / "v_mask.png")
+  assert len(capture.load_capture(tmp_path / "v.ply").points) == len(
+    _object(view))
+
+
+def test_capture_folder_pairs_masks_and_skips_colour_images(tmp_path, view):
+  _write_depth(tmp_path, view)
+  Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "rgb.png")
+  Image.fromarray(np.zeros((4, 4, 4), np.uint8)).save(tmp_path / "a.png")
+  Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "rgb.jpg")
+  clouds.write_cloud(tmp_path / "v.ply", _object(view))
+  (tmp_path / "d.json").write_text("{}")
+  (tmp_path / "notes.txt").write_text("not an input")
+  inputs, colour = capture.folder_inputs(tmp_path)
+  assert [p.name for p in inputs] == ["d.png", "v.ply"]
+  assert [p.name for p in colour] == ["a.png", "rgb.jpg", "rgb.png"]
+  # Given by name, a colour image fails as what it is.
+  with pytest.raises(InputError, match="a colour image"):
+    capture.load_capture(tmp_path / "rgb.png", intrinsics=_intrinsics(view))
+
+
+@pytest.mark.parametrize("scale", [5000.0, 1000.0, 4000.0])
+def test_depth_scale_sets_the_png_unit(tmp_path, view, scale):
+  raw = np.rint(view.depth * scale).astype(np.uint16)
+  Image.fromarray(raw).save(tmp_path / "tum.png")
+  got = capture.load_capture(tmp_path / "tum.png", depth_scale=scale,
+                             intrinsics=_intrinsics(view))
+  assert len(got.points) == len(view.points_cam)
+  assert np.abs(got.points - view.points_cam).max() < 1 / scale
+  np.save(tmp_path / "raw.npy", raw.astype(np.float32))
+  arrays = capture.load_capture(tmp_path / "raw.npy", depth_scale=scale,
+                                intrinsics=_intrinsics(view))
+  np.testing.assert_allclose(arrays.points, got.points, atol=1e-6)
+
+
+def test_depth_scale_default_and_bad_values(tmp_path, view):
+  _write_depth(tmp_path, view)
+  kwargs = dict(intrinsics=_intrinsics(view), mask=tmp_path / "d_mask.png")
+  default = capture.load_capture(tmp_path / "d.png", **kwargs)
+  millimetres = capture.load_capture(tmp_path / "d.png", depth_scale=1000,
+                                     **kwargs)
+  np.testing.assert_array_equal(default.points, millimetres.points)
+  with pytest.raises(InputError, match="its inverse: 1000") as err:
+    capture.load_capture(tmp_path / "d.png", depth_scale=0.001, **kwargs)
+  assert str(err.value).startswith(str(tmp_path / "d.png"))
+  for bad in (0, -5, float("nan"), "x"):
+    with pytest.raises(InputError, match="units per metre"):
+      capture.load_capture(tmp_path / "d.png", depth_scale=bad, **kwargs)
+
+
+class _Open3DCloud:
+  """What `open3d.geometry.PointCloud` offers: `.points`, a sequence that
+  `np.asarray` turns into `(n, 3)` (a `Vector3dVector`)."""
+
+  def __init__(self, points):
+    self.points = [tuple(p) for p in points]
+
+  def has_points(self):
+    return bool(self.points)
+
+
+class _TrimeshCloud:
+  """What `trimesh.PointCloud` offers: `.vertices` `(n, 3)`."""
+
+  def __init__(self, points):
+    self.vertices = np.asarray(points)
+
+
+def test_point_cloud_objects_are_duck_typed(view):
+  import trimesh
+
+  from jaxsc import types
+  from jaxsc.completion import prepare
+
+  points = _object(view)
+  padded = np.concatenate([points, np.full((5, 3), 1e3)])
+  mask = np.arange(len(padded)) < len(points)
+  for cloud in (_Open3DCloud(points), _TrimeshCloud(points),
+                trimesh.PointCloud(points),
+                types.PointCloud(points=padded, mask=mask)):
+    got = prepare.to_capture({"points": cloud}, "m")
+    np.testing.assert_allclose(got.points, points, atol=1e-12)
+    assert got.kind == "cloud"
+  with pytest.raises(InputError, match=r"expected an \(n, 3\)"):
+    prepare.to_capture({"points": _TrimeshCloud(points[:, :2])}, "m")
+
+
+def test_load_capture_is_jaxsc_io_api(tmp_path, view):
+  import jaxsc.io
+
+  clouds.write_cloud(tmp_path / "v.ply", _object(view))
+  assert jaxsc.io.load_capture is capture.load_capture
+  assert jaxsc.io.load_capture(tmp_path / "v.ply").kind == "cloud"

@@ -210,6 +210,57 @@ def check_intrinsics(case):
                                                      height), valid)
 
 
+@st.composite
+def camera_info_files(draw):
+  """`((suffix, bytes, None), size)`: ROS / Open3D / RealSense layouts,
+  fields swapped for any JSON, truncated, aliased or Python-tagged."""
+  number = st.one_of(st.floats(-1e3, 1e3), st.integers(1, 2000))
+  k = [500.0, 0, 2, 0, 500.0, 2, 0, 0, 1]
+  fields = {
+    "camera_matrix": st.just({"rows": 3, "cols": 3, "data": k}),
+    "K": st.just(k), "k": st.just(k), "intrinsic_matrix": st.just(
+      [500.0, 0, 0, 0, 500.0, 0, 2, 2, 1]), "fx": number, "fy": number,
+    "ppx": number, "ppy": number, "width": st.integers(0, 8),
+    "image_height": st.integers(0, 8),
+    "distortion_model": st.sampled_from(
+      ["plumb_bob", "rational_polynomial", "equidistant", "none",
+       "distortion.inverse_brown_conrady"]),
+    "D": st.lists(st.floats(-1, 1), max_size=15),
+    "distortion_coefficients": st.builds(
+      lambda d: {"rows": 1, "cols": len(d), "data": d},
+      st.lists(st.floats(-1, 1), max_size=9))}
+  value = {key: draw(st.one_of(fields[key], JSON_VALUES)
+                     if draw(st.booleans()) else fields[key])
+           for key in draw(st.lists(st.sampled_from(list(fields)),
+                                    unique=True))}
+  text = json.dumps(value)  # JSON is YAML
+  trouble = draw(st.sampled_from(["", "", "truncate", "alias", "tag"]))
+  if trouble == "truncate":
+    text = text[:draw(st.integers(0, len(text)))]
+  elif trouble == "alias":
+    text = "a: &a [1, 2]\nb: [*a, *a]\n" + text
+  elif trouble == "tag":
+    text = "!!python/object/apply:os.getcwd []\n"
+  suffix = draw(st.sampled_from([".yaml", ".yml", ".json"]))
+  return (suffix, text.encode(), None), _size(draw)
+
+
+def check_camera_info(case):
+  (suffix, data, _), (width, height) = case
+  with tempfile.TemporaryDirectory() as tmp:
+    path = fs.written(tmp, "camera_info" + suffix, data)
+
+    def valid(result):
+      intrinsics, distortion = result
+      assert (intrinsics.width, intrinsics.height) == (width, height)
+      assert intrinsics.fx > 0 and intrinsics.fy > 0
+      assert distortion is None or np.isfinite(
+        distortion.coefficients).all()
+
+    fs.expect(path, lambda: camera.parse_camera(str(path), width, height),
+              valid)
+
+
 def check_pose(case):
   suffix, data, _ = case
   with tempfile.TemporaryDirectory() as tmp:
@@ -394,6 +445,7 @@ READERS = {
   "depth_png": (depth_pngs, check_depth_png),
   "mask": (masks, check_mask),
   "intrinsics": (intrinsics_files, check_intrinsics),
+  "camera_info": (camera_info_files, check_camera_info),
   "pose": (camera_files, check_pose),
   "sidecar": (sidecars, check_sidecar),
   "capture": (captures, check_capture),

@@ -191,6 +191,22 @@ def test_intrinsics(case):
   fi.check_intrinsics(case)
 
 
+def _yaml(text: str):
+  return ((".yaml", text.encode(), None), (4, 4))
+
+
+@fuzz(30)
+@example(_yaml("k: [" + "[" * 100000 + "]" * 100000 + "]"))  # deep nesting
+@example(_yaml("k: 1" + "0" * 5000))  # int digit limit
+@example(_yaml("a: &a [1]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+               "k: [*b, *b, *b, *b, *b, *b, *b, *b, *b]\n"))  # alias bomb
+@example(_yaml("K: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n---\nK: [2]\n"))
+@example(((".yml", b"k: [\xff\xfe]", None), (4, 4)))  # not UTF-8
+@given(READERS["camera_info"][0]())
+def test_camera_info(case):
+  fi.check_camera_info(case)
+
+
 @fuzz(40)
 @example(_json("1" + "0" * 400))
 @example(_json("[" * 100000 + "]" * 100000))
