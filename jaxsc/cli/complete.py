@@ -395,7 +395,24 @@ def complete_files(args: list[str]) -> int:
     return 1
   except ValueError as err:
     raise app.UsageError(str(err)) from None
-  # A killed run's temporary folders: one run writes an output folder.
+  try:
+    pathlib.Path(_OUTPUT.value).mkdir(parents=True, exist_ok=True)
+  except OSError as err:
+    log.error(f"--output {_OUTPUT.value}: cannot create it ({err})")
+    return 1
+  try:
+    with atomic.exclusive(_OUTPUT.value):
+      return _complete_locked(model, paths, kwargs, log)
+  except atomic.FolderBusy as err:
+    log.error(f"{_OUTPUT.value}: another `jaxsc complete` run is writing "
+              f"this folder ({err}); wait for it to end or use another "
+              f"--output")
+    return 1
+
+
+def _complete_locked(model, paths, kwargs, log) -> int:
+  """`complete_files`' work, with the output folder's lock held."""
+  # A killed run's temporary folders: only this run writes the folder.
   atomic.remove_stale_folders(_OUTPUT.value)
   log.info(f"completing {len(paths)} input(s) with {model.id} "
            f"({kwargs['method'] or model.default_method})")

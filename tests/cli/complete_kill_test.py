@@ -89,3 +89,23 @@ def test_iter_complete_reads_one_batch_ahead(trinary_model_path):
     assert len(pulled) <= 2 * -(-len(seen) // 2)
     assert result.labels.shape == (32, 32, 32)
   assert sorted(seen) == list(range(7))
+
+
+def test_second_run_on_one_output_folder_is_refused(tmp_path,
+                                                    trinary_model_path):
+  from jaxsc import atomic
+
+  inputs, out = tmp_path / "in", tmp_path / "out"
+  _inputs(inputs, 1)
+  out.mkdir()
+  env = dict(os.environ, JAX_PLATFORMS="cpu")
+  # flock belongs to an open file: this process holding the lock stands
+  # for another run writing the folder.
+  with atomic.exclusive(out):
+    refused = subprocess.run(_command(inputs, out, trinary_model_path),
+                             env=env, capture_output=True, text=True,
+                             timeout=300)
+  assert refused.returncode == 1
+  assert "another `jaxsc complete` run is writing this folder" in (
+    refused.stderr)
+  assert [p.name for p in out.iterdir()] == [atomic.LOCK_FILE]
