@@ -4,8 +4,8 @@
 occupied and uncertain regions, meshes included, compiled functions warm.
 `complete_views_per_s_b16`: 16 views through `complete_many` at batch 16.
 `complete_first_call_s`: the first view of a fresh model (compilation).
-`complete_process_s`: a new `jaxsc complete` process on one PLY: imports,
-model load, compilation, completion and all five output files.
+A new `jaxsc complete` process, cold and with a warm compilation cache, is
+`bm_process.py`'s.
 
 The model is chosen as in `bm_meshing.bench_model`: `$JAXSC_BENCH_MODEL`
 (a file or "paper"), else the committed trinary one, else the paper's
@@ -14,10 +14,8 @@ depend on the weights, though the refined surface area does a little.
 """
 
 import os
-import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -29,7 +27,6 @@ import common  # noqa: E402
 import completion_helpers  # noqa: E402
 
 from jaxsc.data import augment  # noqa: E402
-from jaxsc.io import clouds  # noqa: E402
 
 RESOLUTION = 128
 BATCH = 16
@@ -44,19 +41,6 @@ def _views(count: int) -> list[dict]:
     points = augment.augment(view.points_cam, view.normals_cam, rng)
     items.append({"points": points, "camera_to_world": view.camera_to_world})
   return items
-
-
-def _process_seconds(model, points, folder: str) -> float:
-  """Wall time of a fresh `jaxsc complete` on one PLY."""
-  ply = os.path.join(folder, "view.ply")
-  clouds.write_cloud(ply, points)
-  command = [sys.executable, "-m", "jaxsc.cli.main", "complete", ply, "-o",
-             os.path.join(folder, "out"), "--model", str(model.path),
-             "--quiet"]
-  start = time.perf_counter()
-  subprocess.run(command, check=True, env=dict(os.environ,
-                                               JAX_PLATFORMS="cpu"))
-  return time.perf_counter() - start
 
 
 def run() -> list[dict]:
@@ -75,15 +59,11 @@ def run() -> list[dict]:
       lambda: model.complete_many(items, batch_size=BATCH,
                                   resolution=RESOLUTION),
       warmup=1, iters=1)
-    process = _process_seconds(model, items[0]["points"], folder)
   return [
     common.record("complete_view_s", single, "s", True, config),
     common.record("complete_views_per_s_b16", BATCH / batched, "views/s",
                   False, dict(config, batch_size=BATCH)),
     common.record("complete_first_call_s", first, "s", True, config),
-    common.record("complete_process_s", process, "s", True,
-                  dict(config, outputs="mesh, uncertain, scene, preview, "
-                       "json")),
   ]
 
 

@@ -13,6 +13,9 @@ import sys
 import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Commands run here (in-process or as subprocesses) leave the user's JAX
+# compilation cache alone; tests/cli/compile_cache_test.py turns it on.
+os.environ.setdefault("JAXSC_COMPILATION_CACHE", "off")
 _flags = os.environ.get("XLA_FLAGS", "")
 if "xla_force_host_platform_device_count" not in _flags:
   os.environ["XLA_FLAGS"] = (

@@ -3,7 +3,8 @@
 Each command is an absl app in its own module of `jaxsc.cli`, built by
 `jaxsc.cli.command`; this module only picks the module and hands it the
 remaining arguments, so importing the package for one command never pays
-for the others.
+for the others. It turns on JAX's persistent compilation cache first
+(`jaxsc.cli.compile_cache`): the CLI's, never the library's.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import sys
+
+from jaxsc.cli import compile_cache
 
 # Command name -> (module, one-line help). Explicit, so `jaxsc --help` lists
 # exactly what exists.
@@ -23,6 +26,7 @@ COMMANDS = {
   "train": ("jaxsc.cli.train", "train a model from a config"),
   "evaluate": ("jaxsc.cli.evaluate", "score a model on a dataset split"),
   "sweep": ("jaxsc.cli.sweep", "tune thresholds on a validation split"),
+  "view": ("jaxsc.cli.view", "look at a result folder in the browser"),
 }
 
 
@@ -56,6 +60,8 @@ def run(argv: list[str] | None = None) -> None:
   if entry is None or importlib.util.find_spec(entry[0]) is None:
     print(f"jaxsc: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
     sys.exit(2)
+  # Before the command's imports, so before its first compilation.
+  compile_cache.enable()
   module = importlib.import_module(entry[0])
   module.run([f"jaxsc {name}"] + argv[2:])
 
