@@ -11,6 +11,8 @@
                save, load, query
   lookup       labels.npz, uncertain_points.ply, point queries
   preview      preview.png of a result
+  viewer       a result's scene on a viser server, thresholds live
+               (`jaxsc view`; the optional extra jaxsc[view])
 
 The names below are the package's public API; everything else is imported
 from its module.

@@ -50,8 +50,12 @@ def test_help_shows_the_docstring_and_every_flag(name, capsys):
   for key in values:
     flag = values[key]
     assert re.search(rf"--(\[no\])?{flag.name}\b", out), (name, flag.name)
-  assert "\n  -o, --" in out  # every command writes something
+  if name not in _READ_ONLY:
+    assert "\n  -o, --" in out  # every other command writes something
 
+
+# Commands that write nothing, so have no -o/--output.
+_READ_ONLY = ("view",)
 
 # One usage error of each command (besides the unknown flag below).
 _USAGE_ERRORS = {
@@ -63,6 +67,7 @@ _USAGE_ERRORS = {
   "train": (["--workdir=w"], "give --config"),
   "evaluate": (["--dataset=d", "--output=o"], "give at least one --model"),
   "sweep": (["--dataset=d", "--output=o", "--seed=x"], "--seed=x"),
+  "view": ([], "give one result folder"),
 }
 
 
@@ -82,7 +87,8 @@ def test_usage_errors_print_one_line_and_exit_2(name, capsys, tmp_path,
 def test_shared_flags_have_one_default(name):
   values = _flags(name)
   assert values["quiet"].default is False
-  assert "o" in values  # -o/--output (train: -o/--workdir, --output)
+  if name not in _READ_ONLY:
+    assert "o" in values  # -o/--output (train: -o/--workdir, --output)
   if "seed" in values:
     assert values["seed"].default == command.SEED == 0
   if "batch_size" in values:
