@@ -88,3 +88,18 @@ def mug_view(handle_azimuth: float = np.pi, *, elevation: float = 0.6,
   return shape, views.synthesize_view_at(
     shape, handle_azimuth, elevation, distance, roll=roll,
     with_table=with_table)
+
+
+def run_command(run, program: str, *args) -> int:
+  """Runs a command's `run(argv)` in-process; returns its exit status.
+
+  Args:
+    run: e.g. `jaxsc.cli.complete.run`, which always exits.
+    program: argv[0], e.g. "jaxsc complete".
+    *args: its arguments (str() of each).
+  """
+  try:
+    run([program, *map(str, args)])
+  except SystemExit as exit_:
+    return exit_.code
+  raise AssertionError(f"{program} did not exit")

@@ -22,7 +22,11 @@ Each input writes OUT/<stem>/: mesh.ply, uncertain.ply, scene.glb (the
 meshes of --formats), labels.npz (label and probability grids with their
 grid-to-output transform), uncertain_points.ply, preview.png and
 result.json, in the input's frame and units (world frame with --frame
-world). Every length you give is in --units.
+world). Every length you give is in --units. --grasps N also plans N
+parallel-jaw grasps (a Franka Hand-like gripper) on each completion and
+writes grasps.json (4x4 poses in the output frame, widths, scores, and
+whether each enters the uncertain region); the best are drawn in
+scene.glb and preview.png.
 
 Exit status: 0 if every input completed, 1 if any failed (the others still
 run), 2 for a usage error.
@@ -141,6 +145,14 @@ _SKIP = _define("bool", "skip_existing", False,
                 "files of these --formats (a result folder is written "
                 "whole, so that means it is complete): rerun a killed "
                 "batch to finish the rest")
+_GRASPS = _define("integer", "grasps", 0,
+                  "plan this many grasps per view and write grasps.json "
+                  "(0: none)", lower_bound=0)
+_AVOID = _define("enum", "avoid", "uncertain",
+                 "what the grasps stay out of besides the occupied region, "
+                 "the points and (z-up frames) the table: the uncertain "
+                 "region, or none (each grasp still says if it enters it)",
+                 enum_values=["uncertain", "none"])
 
 
 def split_values(text: str | None) -> list[str] | None:
@@ -294,7 +306,8 @@ def _captures(paths, names, log, counts):
   load_kwargs = load_flags()
   for path, name in zip(paths, names, strict=True):
     if _SKIP.value and result_lib.is_complete(out / name, _formats(),
-                                              _PREVIEW.value):
+                                              _PREVIEW.value,
+                                              _GRASPS.value > 0):
       counts["skipped"] += 1
       continue
     start = time.perf_counter()
@@ -350,15 +363,22 @@ def _save(result, name: str, seconds: float, log) -> bool:
     log.warning(result.source, text)
   folder = pathlib.Path(_OUTPUT.value) / name
   start = time.perf_counter()
+  grasps, planned = None, ""
+  if _GRASPS.value:
+    grasps = result.grasps(_GRASPS.value, avoid=_AVOID.value,
+                           seed=_SEED.value)
+    result.timings["grasps"] = time.perf_counter() - start
+    planned = f", {len(grasps)} grasp(s)"
   try:
-    result.save(folder, preview=_PREVIEW.value, formats=_formats())
+    result.save(folder, preview=_PREVIEW.value, formats=_formats(),
+                grasps=grasps)
   except OSError as err:
     log.error(f"{result.source}: cannot write {folder} ({err})")
     return False
   volumes = result.volumes
   log.info(f"{result.source}: occupied {volumes['occupied']:.4g} "
            f"{result.units}^3, uncertain {volumes['uncertain']:.4g} "
-           f"{result.units}^3 -> {folder}/ "
+           f"{result.units}^3{planned} -> {folder}/ "
            f"({time.perf_counter() - start:.1f} s to write)")
   return True
 

@@ -10,6 +10,8 @@
   result       CompletionResult: meshes, labels, fields, result.json;
                save, load, query
   lookup       labels.npz, uncertain_points.ply, point queries
+  grasps       CompletionResult.grasps: grasps in the output frame,
+               grasps.json
   preview      preview.png of a result
   viewer       a result's scene on a viser server, thresholds live
                (`jaxsc view`; the optional extra jaxsc[view])

@@ -1,7 +1,8 @@
 """A picture of a completion, drawn headless: ray casting plus matplotlib.
 
-The occupied mesh (grey), the uncertain region (red, translucent, in front
-of the occupied surface only) and the input points (blue) are ray-cast with
+The occupied mesh (grey), planned grasps' grippers (green), the uncertain
+region (red, translucent, in front of the solid surfaces only) and the input
+points (blue) are ray-cast with
 `jaxsc.render.raycast` (Embree on the CPU, no OpenGL) in the net frame, from the
 input camera's side, from the left and from behind, where the hidden part
 of the object (and so the uncertain region) usually lies.
@@ -13,6 +14,7 @@ import os
 import pathlib
 
 import numpy as np
+import trimesh
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -32,6 +34,7 @@ _DISTANCE = 4.0
 _RADIUS = 1.1
 _OCCUPIED = np.array([0.72, 0.72, 0.72])
 _UNCERTAIN = np.array([0.9, 0.05, 0.05])
+_GRASP = np.array([0.16, 0.67, 0.24])
 _ALPHA = 0.5
 _LIGHT = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])
 
@@ -57,7 +60,7 @@ def _shade(normals: np.ndarray) -> np.ndarray:
 
 
 def draw(occupied, uncertain, points, azimuth_deg: float,
-         elevation_deg: float) -> tuple[np.ndarray, np.ndarray]:
+         elevation_deg: float, grasps=None) -> tuple[np.ndarray, np.ndarray]:
   """One view of the scene.
 
   Args:
@@ -66,6 +69,7 @@ def draw(occupied, uncertain, points, azimuth_deg: float,
     points: `(n, 3)` net-frame input points.
     azimuth_deg: camera azimuth about the net frame's z axis.
     elevation_deg: camera elevation.
+    grasps: `Renderer` of the grippers' meshes, or None.
 
   Returns:
     image: `(s, s, 3)` float RGB in [0, 1].
@@ -74,16 +78,22 @@ def draw(occupied, uncertain, points, azimuth_deg: float,
   intrinsics, world_to_camera = _camera(azimuth_deg, elevation_deg)
   occ = _render(occupied, intrinsics, world_to_camera)
   unc = _render(uncertain, intrinsics, world_to_camera)
+  hand = _render(grasps, intrinsics, world_to_camera)
   image = np.ones((_SIZE, _SIZE, 3))
   image[occ.hit] = (_OCCUPIED * _shade(occ.normals))[occ.hit]
-  front = unc.hit & (~occ.hit | (unc.depth < occ.depth))
+  hand_front = hand.hit & (~occ.hit | (hand.depth < occ.depth))
+  image[hand_front] = (_GRASP * _shade(hand.normals))[hand_front]
+  # The nearest opaque surface: the object's or a gripper's.
+  solid = occ.hit | hand.hit
+  depth = np.where(hand_front, hand.depth, occ.depth)
+  front = unc.hit & (~solid | (unc.depth < depth))
   red = _UNCERTAIN * _shade(unc.normals)
   image[front] = (1 - _ALPHA) * image[front] + _ALPHA * red[front]
   uv, z = cameras.project(cameras.apply_transform(world_to_camera, points),
                           intrinsics)
   pix = np.rint(np.nan_to_num(uv, nan=-1.0)).astype(int)
   inside = ((pix >= 0) & (pix < _SIZE)).all(axis=1) & (z > 0)
-  surface = occ.depth[pix[inside, 1], pix[inside, 0]]
+  surface = depth[pix[inside, 1], pix[inside, 0]]
   # Points behind the occupied surface are hidden; 0.03 net units of slack
   # keep the points that lie on it.
   visible = np.zeros(len(points), bool)
@@ -91,17 +101,20 @@ def draw(occupied, uncertain, points, azimuth_deg: float,
   return np.clip(image, 0.0, 1.0), uv[visible]
 
 
-def write_preview(path: str | os.PathLike, result) -> None:
+def write_preview(path: str | os.PathLike, result, grasps=()) -> None:
   """Draws a `CompletionResult` from three sides into a PNG.
 
   Args:
     path: the PNG to write (temporary name, then renamed).
     result: the completion.
+    grasps: gripper meshes in the output frame (`ResultGrasps.meshes`).
   """
   path = pathlib.Path(path)
   to_net = np.linalg.inv(result.net_to_output)
   renderers = []
-  for mesh in (result.occupied_mesh, result.uncertain_mesh):
+  hands = (trimesh.util.concatenate(list(grasps)) if len(grasps)
+           else trimesh.Trimesh())
+  for mesh in (result.occupied_mesh, result.uncertain_mesh, hands):
     renderers.append(raycast.Renderer(marching.transform_mesh(mesh, to_net))
                      if len(mesh.faces) else None)
   points = cameras.apply_transform(to_net, np.asarray(result.points))
@@ -111,15 +124,17 @@ def write_preview(path: str | os.PathLike, result) -> None:
   FigureCanvasAgg(fig)
   axes = fig.subplots(1, len(VIEWS))
   for ax, (title, azimuth, elevation) in zip(axes, VIEWS, strict=True):
-    image, uv = draw(*renderers, points, azimuth, elevation)
+    image, uv = draw(*renderers[:2], points, azimuth, elevation,
+                     grasps=renderers[2])
     ax.imshow(image, interpolation="nearest")
     ax.scatter(uv[:, 0], uv[:, 1], s=0.3, c="tab:blue", linewidths=0)
     ax.set_xlim(0, _SIZE - 1)
     ax.set_ylim(_SIZE - 1, 0)
     ax.set_title(title, fontsize=9)
     ax.set_axis_off()
+  shown = f", {len(grasps)} best grasps (green)" if len(grasps) else ""
   fig.suptitle(f"{result.name}: {result.method}, occupied (grey), uncertain "
-               "(red), input (blue)", fontsize=9)
+               f"(red), input (blue){shown}", fontsize=9)
   fig.tight_layout()
   with atomic.replacing(path) as tmp:
     fig.savefig(tmp, dpi=100, format="png")

@@ -10,6 +10,9 @@
   labels.npz     the label grid, both probability grids (float16) and the
                  grid-index-to-output transform (`lookup`),
   uncertain_points.ply  the uncertain voxel centres with a `probability`,
+  grasps.json    (with `grasps=`, from `CompletionResult.grasps`) gripper
+                 poses in the output frame (`completion.grasps`); the best
+                 few are drawn in scene.glb and preview.png too,
   preview.png    the same scene ray-cast from three sides (no OpenGL),
   result.json    frames, normalisation, thresholds, model, versions,
                  timings, volumes, warnings and the files written
@@ -153,6 +156,28 @@ class CompletionResult:
                         self.index_to_output, self.threshold,
                         self.uncertain_threshold)
 
+  def grasps(self, count: int = 10, *, avoid: str = "uncertain",
+             **kwargs):
+    """Parallel-jaw grasps on the completed shape, best first.
+
+    Planned on the occupied mesh and checked against the occupied and
+    uncertain regions, the input points and (z-up frames) the table;
+    `completion.grasps.plan` says how, and what `kwargs` it takes
+    (gripper, table_height, seed, ...).
+
+    Args:
+      count: grasps to keep at most.
+      avoid: "uncertain": drop grasps whose open hand enters the uncertain
+        region; "none": keep them (each still says whether it enters).
+
+    Returns:
+      `completion.grasps.ResultGrasps`: poses, widths and contacts in the
+      output frame and units; `save(folder, grasps=...)` writes them.
+    """
+    from jaxsc.completion import grasps as grasps_lib
+
+    return grasps_lib.plan(self, count, avoid=avoid, **kwargs)
+
   def to_open3d(self) -> dict:
     """Open3D geometries: "occupied", "uncertain", "points",
     "uncertain_points" (ImportError without Open3D)."""
@@ -216,7 +241,7 @@ class CompletionResult:
     }
 
   def save(self, folder: str | os.PathLike, *, preview: bool = True,
-           formats=DEFAULT_FORMATS) -> list[pathlib.Path]:
+           formats=DEFAULT_FORMATS, grasps=None) -> list[pathlib.Path]:
     """Writes the files of the module docstring as the folder `folder`.
 
     The folder is written as a whole (`atomic.replacing_folder`): a reader
@@ -227,18 +252,21 @@ class CompletionResult:
       folder: output folder, created or replaced.
       preview: also draw `preview.png` (about a second).
       formats: mesh formats of `FORMATS` ("glb": the scene).
+      grasps: `self.grasps(...)` to write as grasps.json and draw, or None.
 
     Returns:
-      The paths written (`file_names(formats, preview)`).
+      The paths written (`file_names(formats, preview, grasps)`).
     """
     folder = pathlib.Path(folder)
-    names = file_names(formats, preview)
+    names = file_names(formats, preview, grasps is not None)
     formats = check_formats(formats)
+    hands = [] if grasps is None else grasps.meshes()
     with atomic.replacing_folder(folder) as tmp:
       for fmt in formats:
         if fmt == "glb":
           export.write_scene(tmp / "scene.glb", self.occupied_mesh,
-                             self.uncertain_mesh, self.points)
+                             self.uncertain_mesh, self.points,
+                             grasps=hands)
         else:
           export.write_mesh(tmp / f"mesh.{fmt}", self.occupied_mesh)
           export.write_mesh(tmp / f"uncertain.{fmt}", self.uncertain_mesh)
@@ -251,8 +279,14 @@ class CompletionResult:
       if preview:
         from jaxsc.completion import preview as preview_lib
 
-        preview_lib.write_preview(tmp / "preview.png", self)
-      summary = dict(self.summary(), files=list(names))
+        preview_lib.write_preview(tmp / "preview.png", self, grasps=hands)
+      summary = self.summary()
+      if grasps is not None:
+        from jaxsc.completion import grasps as grasps_lib
+
+        grasps_lib.write_grasps(tmp / grasps_lib.GRASPS_FILE, grasps)
+        summary["grasps"] = grasps.summary()
+      summary["files"] = list(names)
       atomic.write_bytes(tmp / "result.json",
                          json.dumps(summary, indent=1).encode())
     return [folder / name for name in names]
@@ -273,14 +307,15 @@ def check_formats(formats) -> tuple[str, ...]:
   return formats
 
 
-def file_names(formats=DEFAULT_FORMATS, preview: bool = True
-               ) -> tuple[str, ...]:
-  """The files `save` writes with these formats, result.json last."""
+def file_names(formats=DEFAULT_FORMATS, preview: bool = True,
+               grasps: bool = False) -> tuple[str, ...]:
+  """The files `save` writes with these options, result.json last."""
   formats = check_formats(formats)
   meshes = [f"{part}.{fmt}" for fmt in formats if fmt != "glb"
             for part in ("mesh", "uncertain")]
   return (*meshes, *(["scene.glb"] if "glb" in formats else []),
           lookup.LABELS_FILE, lookup.POINTS_FILE,
+          *(["grasps.json"] if grasps else []),
           *(["preview.png"] if preview else []), "result.json")
 
 
@@ -289,16 +324,17 @@ FILES = file_names()
 
 
 def is_complete(folder: str | os.PathLike, formats=DEFAULT_FORMATS,
-                preview: bool = True) -> bool:
+                preview: bool = True, grasps: bool = False) -> bool:
   """Whether `folder` holds every file `save` writes with these options.
 
   A folder is written whole, so `result.json` means it is complete; the
-  other names tell whether it was written with these formats (a folder of
-  other formats, or of an older jaxsc, is not).
+  other names tell whether it was written with these formats, preview and
+  grasps (a folder of other formats, without grasps.json, or of an older
+  jaxsc, is not).
   """
   folder = pathlib.Path(folder)
   return all((folder / name).is_file()
-             for name in file_names(formats, preview))
+             for name in file_names(formats, preview, grasps))
 
 
 def versions() -> dict[str, str]:

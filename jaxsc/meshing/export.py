@@ -4,7 +4,8 @@ Every file is written to a temporary name in its target directory and then
 renamed, so readers never see a partial file. Formats follow the suffix:
 PLY, OBJ, OFF, STL (binary) and GLB for one mesh; GLB for the scene, where
 the uncertain region is its own node with a red, alpha-blended, double-sided
-material, so glTF viewers show the occupied mesh through it.
+material, so glTF viewers show the occupied mesh through it; planned grasps
+are green gripper meshes, one node each ("grasp_0" the best).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ MESH_FORMATS = ("ply", "obj", "off", "stl", "glb")
 OCCUPIED_RGBA = (178, 178, 178, 255)
 UNCERTAIN_RGBA = (255, 0, 0, 96)
 POINTS_RGBA = (30, 90, 255, 255)
+GRASP_RGBA = (40, 170, 60, 255)
 
 
 def _suffix(path, allowed) -> str:
@@ -62,15 +64,18 @@ def _painted(mesh: trimesh.Trimesh, name: str, rgba, blend: bool
 
 def build_scene(occupied: trimesh.Trimesh | None = None,
                 uncertain: trimesh.Trimesh | None = None,
-                points=None, *, occupied_rgba=OCCUPIED_RGBA,
+                points=None, *, grasps=(), occupied_rgba=OCCUPIED_RGBA,
                 uncertain_rgba=UNCERTAIN_RGBA,
                 points_rgba=POINTS_RGBA) -> trimesh.Scene:
-  """A scene of the completion: nodes "occupied", "uncertain", "points".
+  """A scene of the completion: nodes "occupied", "uncertain", "points"
+  and "grasp_<i>".
 
   Args:
     occupied: the occupied-region mesh, opaque.
     uncertain: the uncertain-region mesh, translucent (alpha-blended).
     points: `(n, 3)` input point cloud, drawn as points.
+    grasps: gripper meshes (`grasping.Gripper.mesh`), best first, opaque
+      green.
     occupied_rgba: 0-255 colour of the occupied mesh.
     uncertain_rgba: 0-255 colour and opacity of the uncertain mesh.
     points_rgba: 0-255 colour of the points.
@@ -80,7 +85,9 @@ def build_scene(occupied: trimesh.Trimesh | None = None,
   """
   scene = trimesh.Scene()
   parts = (("occupied", occupied, occupied_rgba, False),
-           ("uncertain", uncertain, uncertain_rgba, True))
+           ("uncertain", uncertain, uncertain_rgba, True),
+           *((f"grasp_{i}", hand, GRASP_RGBA, False)
+             for i, hand in enumerate(grasps)))
   for name, mesh, rgba, blend in parts:
     if mesh is not None and len(mesh.faces):
       scene.add_geometry(_painted(mesh, name, rgba, blend), node_name=name,
@@ -98,7 +105,8 @@ def build_scene(occupied: trimesh.Trimesh | None = None,
 
 def write_scene(path, occupied: trimesh.Trimesh | None = None,
                 uncertain: trimesh.Trimesh | None = None, points=None, *,
-                occupied_rgba=OCCUPIED_RGBA, uncertain_rgba=UNCERTAIN_RGBA,
+                grasps=(), occupied_rgba=OCCUPIED_RGBA,
+                uncertain_rgba=UNCERTAIN_RGBA,
                 points_rgba=POINTS_RGBA) -> None:
   """Writes the completion scene of `build_scene` as binary glTF (.glb).
 
@@ -107,12 +115,13 @@ def write_scene(path, occupied: trimesh.Trimesh | None = None,
     occupied: the occupied-region mesh, opaque.
     uncertain: the uncertain-region mesh, translucent.
     points: `(n, 3)` input points.
+    grasps: gripper meshes, best first.
     occupied_rgba: 0-255 colour of the occupied mesh.
     uncertain_rgba: 0-255 colour and opacity of the uncertain mesh.
     points_rgba: 0-255 colour of the points.
   """
   _suffix(path, ("glb",))
-  scene = build_scene(occupied, uncertain, points,
+  scene = build_scene(occupied, uncertain, points, grasps=grasps,
                       occupied_rgba=occupied_rgba,
                       uncertain_rgba=uncertain_rgba, points_rgba=points_rgba)
   if not scene.geometry:
