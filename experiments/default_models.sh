@@ -2,10 +2,13 @@
 # Rebuilds the committed default models (jaxsc/assets/models/) on the vessel
 # family, as they were made on the 2-core CPU (docs/default_models.md):
 #
-#   bash experiments/default_models.sh data   # ~10 min: train/val/test + stress
-#   bash experiments/default_models.sh train  # both models at once, ~2 h
+#   bash experiments/default_models.sh data   # ~15 min: train/val/test + stress
+#   bash experiments/default_models.sh train  # both models at once, ~80 min
 #   bash experiments/default_models.sh tune   # thresholds on val, into runs/
 #   bash experiments/default_models.sh eval   # test and stress tables
+#
+# then copy runs/<head>/model_best.{npz,json} to jaxsc/assets/models/<head>.*
+# (docs/default_models.md has the tables this makes).
 #
 # DATA and RUNS (default data/, runs/) say where the datasets and runs go.
 # The committed models are procedural-only: no mesh downloads.
@@ -13,10 +16,16 @@ set -euo pipefail
 
 DATA=${DATA:-data}
 RUNS=${RUNS:-runs}
-STEPS=${STEPS:-4200}
+STEPS=${STEPS:-3800}
 CONFIG="cpu_vessels:candidate=planes64,schedule=cosine,steps=${STEPS}"
 # One thread per run, so that the two runs share the two cores evenly.
 SINGLE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+# glibc's malloc hands every large freed buffer back to the kernel, and
+# faulting in fresh zeroed pages cost a third of each training step here
+# (~50,000 page faults/s, 30 % system time); tcmalloc keeps them.
+# apt install libtcmalloc-minimal4; runs without it are only slower.
+TCMALLOC=/usr/lib/x86_64-linux-gnu/libtcmalloc_minimal.so.4
+if [ -e "$TCMALLOC" ]; then export LD_PRELOAD="$TCMALLOC${LD_PRELOAD:+:$LD_PRELOAD}"; fi
 
 case "${1:-}" in
   data)
@@ -37,29 +46,41 @@ case "${1:-}" in
     wait
     ;;
   tune)
+    # Both sweeps at once, one core each.
     for pair in trinary:trinary binary:gradient; do
       head=${pair%%:*}; method=${pair##*:}
-      jaxsc sweep --model="$RUNS/$head/model_best.npz" --method="$method" \
-        --dataset="$DATA/vessels" --protocol=instance --split=val \
-        --max_views=120 --write_model --output="$RUNS/sweep_$head"
+      XLA_FLAGS="$SINGLE" jaxsc sweep --model="$RUNS/$head/model_best.npz" \
+        --method="$method" --dataset="$DATA/vessels" --protocol=instance \
+        --split=val --max_views=120 --write_model --quiet \
+        --output="$RUNS/sweep_$head" > "$RUNS/sweep_$head.log" 2>&1 &
     done
+    wait
     ;;
   eval)
-    # The stress objects are never trained on: all their views count, and
-    # the novel-view train split spreads over every one of them.
+    # Test and stress at once, one core each. The stress objects are never
+    # trained on: all their views count, and the novel-view train split
+    # spreads over every one of them.
     for name in test stress; do
       dataset="$DATA/vessels"; protocol=instance; split=test
       if [ "$name" = stress ]; then
         dataset="$DATA/vessels_stress"; protocol=view; split=train
       fi
-      for point in safe iou; do
-        jaxsc evaluate --model="$RUNS/trinary/model_best.npz" \
+      (for point in safe iou; do
+        XLA_FLAGS="$SINGLE" jaxsc evaluate \
+          --model="$RUNS/trinary/model_best.npz" \
           --model="$RUNS/binary/model_best.npz" \
           --method=trinary --method=gradient --operating_point=$point \
           --dataset="$dataset" --protocol=$protocol --split=$split \
-          --max_views=240 --output="$RUNS/eval_${name}_$point"
-      done
+          --max_views=${VIEWS:-240} --quiet --output="$RUNS/eval_${name}_$point"
+      done) > "$RUNS/eval_$name.log" 2>&1 &
     done
+    wait
+    python experiments/quality_table.py \
+      --eval=test_safe="$RUNS/eval_test_safe" \
+      --eval=test_iou="$RUNS/eval_test_iou" \
+      --eval=stress_safe="$RUNS/eval_stress_safe" \
+      --eval=stress_iou="$RUNS/eval_stress_iou" \
+      --output="$RUNS/quality.md"
     ;;
   *)
     echo "usage: $0 data|train|tune|eval" >&2
