@@ -9,11 +9,14 @@ occupied region at each tau and of the uncertain region at each
 validation views (its Fig. "hyper"): tau maximises the occupied IoU, then
 tau_u the uncertain IoU at that tau. For the gradient method the gradient of
 the logit (official code) and of the probability (paper) are both swept and
-the better kept. It also picks the `safe` pair: of all pairs whose mean
-recall of hidden handles (the share of a hidden handle's volume inside the
-predicted occupied or uncertain region, on views whose handle the camera
-does not see) reaches --safe_recall, the one with the least uncertain
-volume; datasets without stored handles (mesh directories) have none.
+the better kept. It also picks the `safe` pair: at the tuned tau, of all
+tau_u whose mean recall of hidden handles (the share of a hidden handle's
+volume inside the predicted occupied or uncertain region, on views whose
+handle the camera does not see) reaches --safe_recall, the one with the
+least uncertain volume, else the one of highest recall (stored with
+"met": false); tau stays, because a lower tau covers handles only by
+swelling the whole mesh. Datasets without stored handles (mesh
+directories) have none.
 
 Writes OUT/sweep.csv (tau, tau_u, occupied_iou, uncertain_iou), OUT/sweep.png
 (IoU against threshold), OUT/sweep.json (the best pair), for the gradient

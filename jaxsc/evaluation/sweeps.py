@@ -311,7 +311,8 @@ def sweep_split(model: completion.Model, root: str, *,
   For the gradient method both the gradient of the logit (official code)
   and of the probability (paper) are swept; the one whose best pair has the
   higher uncertain IoU wins (the logit on ties). Their occupied curves are
-  the same: the gradient only enters the uncertain rule.
+  the same: the gradient only enters the uncertain rule. The `safe` pair
+  is `safe_point` at the best pair's tau, over every tau_u.
 
   Args:
     model: the model.
@@ -333,7 +334,12 @@ def sweep_split(model: completion.Model, root: str, *,
     outputs = collect_outputs(model, root, method=method,
                               gradient_of=gradient_of, **kwargs)
     sweeps[gradient_of] = sweep_outputs(outputs, taus, taus_u)
-    safe[gradient_of] = safe_point(outputs, taus, taus_u, target)
+    # The safe pair keeps the IoU pair's tau and lowers tau_u only: a lower
+    # tau covers a handle by swelling the whole mesh (on the vessel family
+    # tau 0.05 "covered" 98 % of hidden handles at 77x their volume), and a
+    # mesh that swollen misplaces every grasp elsewhere on the object.
+    safe[gradient_of] = safe_point(
+      outputs, (sweeps[gradient_of].best_tau,), taus_u, target)
     num_views = len(outputs.labels)
   # max() keeps the first of equals: the logit, the official choice.
   chosen = max(variants, key=lambda v: _or_minus_inf(

@@ -221,6 +221,8 @@ def test_gradient_sweep_keeps_the_better_gradient_and_stores_it(binary,
   assert result.gradient_of == better and result.sweep is result.sweeps[
     better]
   assert result.num_views == 2
+  # The safe pair keeps the tuned tau (a lower one swells the mesh).
+  assert result.safe is not None and result.safe.threshold == result.best[0]
   path = sweeps.store_thresholds(binary, result, {"split": "test"})
   data = json.loads(path.read_text())
   assert data["note"] == "kept" and data["num_points"] == 256
