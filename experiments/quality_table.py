@@ -92,6 +92,8 @@ def read_columns(folder: pathlib.Path) -> dict[str, dict]:
   summary = json.loads((folder / "summary.json").read_text())
   out = {}
   for column, info in summary["columns"].items():
+    # The model's path names this machine's folders: the id identifies it.
+    info = {k: v for k, v in info.items() if k != "path"}
     out[column] = {"info": info,
                    "rows": [r for r in rows if r["column"] == column]}
   return out

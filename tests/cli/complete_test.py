@@ -191,8 +191,9 @@ def test_bad_inputs_fail_one_by_one(tmp_path, model_path, view, capsys):
     (line,) = [x for x in lines if x.startswith(f"error: {tmp_path / name}")]
     assert problem in line, line
   assert "dropped" in err and "some_nan.ply" in err
-  assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-    "good", "some_nan"]
+  # .lock: the run's hold on the folder (atomic.exclusive).
+  assert sorted(p.name for p in (tmp_path / "out").iterdir()
+                if p.name != ".lock") == ["good", "some_nan"]
 
 
 def test_model_errors(tmp_path, model_path, view, capsys):
