@@ -55,10 +55,10 @@ COLUMNS = (
 )
 
 
-def _mean(rows, key) -> tuple[float, int]:
+def _mean(rows, key) -> float:
   values = [float(r[key]) for r in rows if r.get(key, "") not in ("", None)]
   values = [v for v in values if math.isfinite(v)]
-  return (sum(values) / len(values) if values else math.nan), len(values)
+  return sum(values) / len(values) if values else math.nan
 
 
 def group_table(rows: list[dict]) -> dict[str, dict[str, float]]:
@@ -80,7 +80,7 @@ def group_table(rows: list[dict]) -> dict[str, dict[str, float]]:
       cells[f"{view} views"] = sum(r["handle_view"] == view for r in chosen)
     for header, key, view, scale in COLUMNS:
       subset = [r for r in chosen if view is None or r["handle_view"] == view]
-      cells[header] = scale * _mean(subset, key)[0]
+      cells[header] = scale * _mean(subset, key)
     table[name] = cells
   return table
 
@@ -147,9 +147,9 @@ def compact(results: dict, safe: str, iou: str, stress: str | None) -> str:
   if stress:
     # Without an `iou` evaluation of the stress split, its occupied figures
     # come from `safe` (the same tau); its uncertain IoU is then `safe`'s.
-    first = f"{stress}_iou" if f"{stress}_iou" in results else (
+    occupied_from = f"{stress}_iou" if f"{stress}_iou" in results else (
       f"{stress}_safe")
-    rows.append((first, f"{stress}_safe", "all", "stress split"))
+    rows.append((occupied_from, f"{stress}_safe", "all", "stress split"))
   for iou_name, safe_name, group, label in rows:
     first = next(iter(results[safe_name].values()))["groups"].get(group)
     if first is None:

@@ -10,6 +10,7 @@ import re
 import subprocess
 import sys
 
+import completion_helpers
 import pytest
 
 import jaxsc
@@ -20,11 +21,7 @@ from jaxsc.train import config as config_lib
 
 def _run(*args):
   """The exit status of `jaxsc ARGS`, run in-process."""
-  try:
-    main.run(["jaxsc", *map(str, args)])
-  except SystemExit as exit_:
-    return exit_.code
-  raise AssertionError("the command did not exit")
+  return completion_helpers.run_command(main.run, "jaxsc", *args)
 
 
 def _flags(name):

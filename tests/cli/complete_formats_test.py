@@ -4,6 +4,7 @@ error, and `--skip_existing` judging a folder by the files it needs."""
 import json
 import pathlib
 
+import completion_helpers
 import jsonschema
 import numpy as np
 import pytest
@@ -16,11 +17,8 @@ ARGS = ("--resolution=32", "--batch_size=4", "--nopreview", "--quiet")
 
 
 def _run(*args):
-  try:
-    complete.run(["jaxsc complete", *map(str, args)])
-  except SystemExit as exit_:
-    return exit_.code
-  raise AssertionError("the command did not exit")
+  return completion_helpers.run_command(complete.run, "jaxsc complete",
+                                        *args)
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,7 @@ folders with masks and colour images."""
 
 import json
 
+import completion_helpers
 import jax
 import numpy as np
 import pytest
@@ -46,11 +47,8 @@ def _tf(pose):
 
 
 def _run(*args):
-  try:
-    complete.run(["jaxsc complete", *map(str, args)])
-  except SystemExit as exit_:
-    return exit_.code
-  raise AssertionError("the command did not exit")
+  return completion_helpers.run_command(complete.run, "jaxsc complete",
+                                        *args)
 
 
 def _camera_info(path, view, model="plumb_bob", coefficients=(0,) * 5):

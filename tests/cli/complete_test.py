@@ -65,11 +65,8 @@ def reference(model_path, view, points):
 
 
 def _run(*args):
-  try:
-    complete.run(["jaxsc complete", *map(str, args)])
-  except SystemExit as exit_:
-    return exit_.code
-  raise AssertionError("the command did not exit")
+  return completion_helpers.run_command(complete.run, "jaxsc complete",
+                                        *args)
 
 
 def _sidecar(path, view, **extra):

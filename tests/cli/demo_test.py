@@ -25,11 +25,7 @@ def model_path(tmp_path_factory):
 
 
 def _run(*args):
-  try:
-    demo.run(["jaxsc demo", *map(str, args)])
-  except SystemExit as exit_:
-    return exit_.code
-  raise AssertionError("the demo did not exit")
+  return completion_helpers.run_command(demo.run, "jaxsc demo", *args)
 
 
 def test_demo_writes_both_views_and_prints_metrics(tmp_path, model_path,

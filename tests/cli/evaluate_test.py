@@ -37,12 +37,8 @@ def models(tmp_path_factory):
 
 
 def _run(module, *args):
-  try:
-    module.run([f"jaxsc {module.__name__.rsplit('.', 1)[-1]}",
-                *map(str, args)])
-  except SystemExit as exit_:
-    return exit_.code
-  raise AssertionError("the command did not exit")
+  return completion_helpers.run_command(
+    module.run, f"jaxsc {module.__name__.rsplit('.', 1)[-1]}", *args)
 
 
 def _read_csv(path):
