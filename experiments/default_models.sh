@@ -3,7 +3,7 @@
 # family, as they were made on the 2-core CPU (docs/default_models.md):
 #
 #   bash experiments/default_models.sh data   # ~15 min: train/val/test + stress
-#   bash experiments/default_models.sh train  # both models at once, ~80 min
+#   bash experiments/default_models.sh train  # both models at once, ~93 min
 #   bash experiments/default_models.sh tune   # thresholds on val, into runs/
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
@@ -57,30 +57,32 @@ case "${1:-}" in
     wait
     ;;
   eval)
-    # Test and stress at once, one core each. The stress objects are never
-    # trained on: all their views count, and the novel-view train split
-    # spreads over every one of them.
-    for name in test stress; do
-      dataset="$DATA/vessels"; protocol=instance; split=test
-      if [ "$name" = stress ]; then
-        dataset="$DATA/vessels_stress"; protocol=view; split=train
-      fi
-      (for point in safe iou; do
-        XLA_FLAGS="$SINGLE" jaxsc evaluate \
-          --model="$RUNS/trinary/model_best.npz" \
-          --model="$RUNS/binary/model_best.npz" \
-          --method=trinary --method=gradient --operating_point=$point \
-          --dataset="$dataset" --protocol=$protocol --split=$split \
-          --max_views=${VIEWS:-240} --quiet --output="$RUNS/eval_${name}_$point"
-      done) > "$RUNS/eval_$name.log" 2>&1 &
-    done
+    # Test and stress at once, one core each. The safe pair shares the iou
+    # pair's tau, hence its meshes: only the iou run of the test split
+    # extracts them (Chamfer-L1). The stress objects are never trained on:
+    # all their views count, and the novel-view train split spreads over
+    # every one of them.
+    common=(--model="$RUNS/trinary/model_best.npz"
+            --model="$RUNS/binary/model_best.npz"
+            --method=trinary --method=gradient --max_views="${VIEWS:-240}"
+            --quiet)
+    (XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --operating_point=iou \
+       --dataset="$DATA/vessels" --protocol=instance --split=test \
+       --output="$RUNS/eval_test_iou"
+     XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --operating_point=safe \
+       --nochamfer --dataset="$DATA/vessels" --protocol=instance \
+       --split=test --output="$RUNS/eval_test_safe") \
+      > "$RUNS/eval_test.log" 2>&1 &
+    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --operating_point=safe \
+      --nochamfer --dataset="$DATA/vessels_stress" --protocol=view \
+      --split=train --output="$RUNS/eval_stress_safe" \
+      > "$RUNS/eval_stress.log" 2>&1 &
     wait
     python experiments/quality_table.py \
       --eval=test_safe="$RUNS/eval_test_safe" \
       --eval=test_iou="$RUNS/eval_test_iou" \
       --eval=stress_safe="$RUNS/eval_stress_safe" \
-      --eval=stress_iou="$RUNS/eval_stress_iou" \
-      --output="$RUNS/quality.md"
+      --output="$RUNS/quality.md" --compact="$RUNS/quality_readme.md"
     ;;
   *)
     echo "usage: $0 data|train|tune|eval" >&2

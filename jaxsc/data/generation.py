@@ -39,7 +39,6 @@ from jaxsc.shapes.occupancy import OccupancyOracle
 # Mixed into the per-object seed sequence so its streams differ from the
 # ones that pick procedural mug seeds.
 _OBJECT_STREAM = 0x6F626A
-LOCK_FILE = atomic.LOCK_FILE
 
 
 def build_object(config: DatasetConfig, index: int,
