@@ -36,3 +36,21 @@ def test_importing_the_preview_leaves_the_matplotlib_backend_alone():
   out = subprocess.run([sys.executable, "-c", code], cwd=_ROOT, check=True,
                        capture_output=True, text=True).stdout.strip()
   assert out == "svg"
+
+
+# A markdown link or image target: `](target)` or `](target "title")`.
+_LINK = re.compile(r"\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+
+
+def _relative_links(path: pathlib.Path) -> list[str]:
+  text = path.read_text()
+  return [target.split("#")[0] for target in _LINK.findall(text)
+          if not re.match(r"[a-z]+:", target) and not target.startswith("#")]
+
+
+def test_readme_and_docs_link_only_to_files_that_exist():
+  pages = [_ROOT / "README.md", *sorted((_ROOT / "docs").glob("*.md"))]
+  broken = [f"{page.relative_to(_ROOT)} -> {target}" for page in pages
+            for target in _relative_links(page)
+            if not (page.parent / target).exists()]
+  assert not broken, broken
