@@ -6,7 +6,8 @@
 
 Serves one result folder of `jaxsc complete` or `jaxsc demo` as a page
 made with viser: the input points, the occupied mesh and the translucent
-red uncertain region, a toggle per layer, and sliders for tau and tau_u
+red uncertain region, the best grasps where the folder has grasps.json
+(`jaxsc complete --grasps N`), a toggle per layer, and sliders for tau and tau_u
 that re-threshold the stored probability grids (labels.npz) live, with
 marching cubes (`jaxsc.completion.viewer`). Open the printed address in a
 browser; Ctrl-C stops the server.
@@ -62,6 +63,7 @@ def main(argv: list[str]) -> int:
   if len(argv) != 2:
     raise app.UsageError("give one result folder" if len(argv) < 2 else
                          f"give one result folder, not {len(argv) - 1}")
+  from jaxsc.completion import grasps as grasps_lib
   from jaxsc.completion import viewer
   from jaxsc.completion.result import CompletionResult
   from jaxsc.io.errors import InputError
@@ -77,6 +79,12 @@ def main(argv: list[str]) -> int:
   except (ImportError, InputError) as err:
     print(f"error: {err}", file=sys.stderr)
     return 1
+  grasps = None
+  if (folder / grasps_lib.GRASPS_FILE).is_file():
+    try:
+      grasps = grasps_lib.read_grasps(folder / grasps_lib.GRASPS_FILE)
+    except InputError as err:  # the rest of the folder is still worth seeing
+      print(f"warning: {err}; showing no grasps", file=sys.stderr)
   host = _HOST.value
   if not is_loopback(host):
     print(f"warning: --host {host}: anyone who can reach this machine on "
@@ -85,7 +93,7 @@ def main(argv: list[str]) -> int:
   try:
     server = viewer.start_server(host, _PORT.value,
                                  label=f"jaxsc {result.name}")
-    viewer.show(server, result)
+    viewer.show(server, result, grasps)
     port = server.get_port()
     if _PORT.value and port != _PORT.value:
       say(f"port {_PORT.value} is taken; using {port}")

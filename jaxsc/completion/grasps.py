@@ -32,12 +32,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import pathlib
 
 import numpy as np
 import trimesh
 
 from jaxsc import atomic, grasping
+from jaxsc.completion import lookup
 from jaxsc.io import capture
+from jaxsc.io.errors import InputError
 
 GRASPS_FILE = "grasps.json"
 AVOID = {"uncertain": ("occupied", "uncertain", grasping.planner.POINTS,
@@ -207,3 +210,60 @@ def _table_height(result, table_height) -> float | None:
 def write_grasps(path: str | os.PathLike, planned: ResultGrasps) -> None:
   """Writes `grasps.json` atomically."""
   atomic.write_bytes(path, json.dumps(planned.to_json(), indent=1).encode())
+
+
+def read_grasps(path: str | os.PathLike) -> ResultGrasps:
+  """Reads a `grasps.json` back (what `write_grasps` wrote).
+
+  Args:
+    path: the file.
+
+  Returns:
+    The `ResultGrasps`, `g` grasps best first: poses `(g, 4, 4)`, widths and
+    scores `(g,)`, contacts `(g, 2, 3)`, in the file's frame and units.
+
+  Raises:
+    InputError: naming the file, for a missing, corrupt or foreign file.
+  """
+  data = lookup.read_json_object(pathlib.Path(path))
+  try:
+    records = data["grasps"]
+    if not isinstance(records, list):
+      raise TypeError("grasps must be a list")
+    grasps = grasping.Grasps(
+      poses=_array([r["pose"] for r in records], (-1, 4, 4)),
+      widths=_array([r["width"] for r in records], (-1,)),
+      scores=_array([r["score"] for r in records], (-1,)),
+      contacts=_array([r["contacts"] for r in records], (-1, 2, 3)))
+    gripper = data["gripper_m"]
+    gripper = grasping.Gripper(**{
+      key: tuple(map(float, value)) if isinstance(value, list)
+      else float(value) for key, value in gripper.items()})
+    avoid = str(data["avoid"])
+    if avoid not in AVOID:
+      raise ValueError(f"avoid must be one of {sorted(AVOID)}, got {avoid!r}")
+    table = data["table_height"]
+    return ResultGrasps(
+      grasps=grasps,
+      enters_uncertain=np.array([bool(r["enters_uncertain"])
+                                 for r in records], bool),
+      avoid=avoid, frame=str(data["frame"]), units=str(data["units"]),
+      gripper=gripper, table_height=None if table is None else float(table),
+      requested=int(data["requested"]),
+      num_candidates=int(data["num_candidates"]))
+  except (KeyError, TypeError, ValueError, OverflowError) as err:
+    raise InputError(path, f"not a jaxsc grasps.json "
+                     f"({type(err).__name__}: {err})") from None
+
+
+def _array(values, shape) -> np.ndarray:
+  """Finite float64 numbers of a shape (`-1`: the number of grasps)."""
+  array = np.asarray(values, np.float64)
+  if not values:
+    array = array.reshape([0 if n == -1 else n for n in shape])
+  if array.ndim != len(shape) or any(
+      n != -1 and n != m for n, m in zip(shape, array.shape, strict=True)):
+    raise ValueError(f"expected shape {shape}, got {array.shape}")
+  if not np.isfinite(array).all():
+    raise ValueError("not all finite")
+  return array

@@ -191,8 +191,9 @@ def write_uncertain_points(path, points, probability) -> None:
   clouds.write_cloud(path, points, properties={"probability": probability})
 
 
-def read_summary(path: pathlib.Path) -> dict:
-  """The JSON object of a `result.json`."""
+def read_json_object(path: pathlib.Path) -> dict:
+  """The JSON object of a file of a result folder (`result.json`,
+  `grasps.json`); an `InputError` naming it if it is missing or corrupt."""
   if not path.is_file():
     raise InputError(path, "no such file (not a jaxsc result folder?)")
   try:
@@ -202,7 +203,7 @@ def read_summary(path: pathlib.Path) -> dict:
   except (ValueError, RecursionError, UnicodeDecodeError) as err:
     raise InputError(path, f"corrupt JSON ({err})") from None
   if not isinstance(data, dict):
-    raise InputError(path, "result.json must hold a JSON object")
+    raise InputError(path, f"{path.name} must hold a JSON object")
   return data
 
 
@@ -214,7 +215,7 @@ def result_fields(folder: pathlib.Path) -> dict:
   without it), the uncertain points from the labels.
   """
   path = folder / "result.json"
-  summary = read_summary(path)
+  summary = read_json_object(path)
   grids = read_labels(folder / LABELS_FILE)
   try:
     norm = summary["normalisation"]

@@ -6,6 +6,9 @@
   /points     the input points (from `scene.glb`; absent without it),
   /occupied   the occupied mesh, grey,
   /uncertain  the uncertain region, red, translucent and double-sided,
+  /grasps     with `grasps` (a folder's `grasps.json`): the open hands of
+              the best grasps, green, orange where a hand enters the
+              uncertain region (only with `--avoid none`),
 
 each with a checkbox, and two sliders, tau and tau_u, that re-threshold the
 stored fields (`labels.npz`) and replace both mesh nodes (`remesh`): the
@@ -39,7 +42,11 @@ from jaxsc.meshing import components, export, marching
 from jaxsc.uncertainty import measures, rules
 
 INSTALL = "pip install 'jaxsc[view]'"
-NODES = ("/points", "/occupied", "/uncertain")
+NODES = ("/points", "/occupied", "/uncertain", "/grasps")
+# Hands drawn at most: more hide the object.
+MAX_GRASPS = 10
+# A hand that enters the uncertain region.
+RISKY_GRASP_RGBA = (255, 150, 0, 255)
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 _STEP = 0.01
 
@@ -236,12 +243,25 @@ def _place_camera(server, result: CompletionResult) -> None:
   camera.position = to_output[:3, :3] @ np.array([-0.8, -1.6, 1.0]) + centre
 
 
-def show(server, result: CompletionResult) -> Viewer:
+def _add_grasps(server, grasps) -> None:
+  """The best `MAX_GRASPS` open hands under `/grasps`, best first."""
+  hands = grasps.meshes(MAX_GRASPS)
+  for index, (hand, risky) in enumerate(zip(
+      hands, grasps.enters_uncertain[:len(hands)], strict=True)):
+    server.scene.add_mesh_simple(
+      f"/grasps/{index}", np.asarray(hand.vertices, np.float32),
+      np.asarray(hand.faces, np.uint32),
+      color=_rgb(RISKY_GRASP_RGBA if risky else export.GRASP_RGBA))
+
+
+def show(server, result: CompletionResult, grasps=None) -> Viewer:
   """Builds a result's scene and controls on a viser server.
 
   Args:
     server: a `viser.ViserServer` (`start_server`).
     result: the result to show.
+    grasps: its `completion.grasps.ResultGrasps` (`read_grasps` of the
+      folder's `grasps.json`), or None.
 
   Returns:
     The `Viewer`; its nodes are those of `NODES` there is data for.
@@ -261,6 +281,11 @@ def show(server, result: CompletionResult) -> Viewer:
       viewer.layers["/points"] = gui.add_checkbox("input points", True)
     viewer.layers["/occupied"] = gui.add_checkbox("occupied", True)
     viewer.layers["/uncertain"] = gui.add_checkbox("uncertain (red)", True)
+    if grasps is not None and len(grasps):
+      _add_grasps(server, grasps)
+      shown = min(len(grasps), MAX_GRASPS)
+      viewer.layers["/grasps"] = gui.add_checkbox(
+        f"best {shown} of {len(grasps)} grasps", True)
   for name, checkbox in viewer.layers.items():
     _toggle(viewer, name, checkbox)
   with gui.add_folder("Thresholds"):

@@ -23,10 +23,12 @@ pytest.importorskip("viser")
 
 from jaxsc.cli import main  # noqa: E402
 from jaxsc.cli import view as view_cli  # noqa: E402
+from jaxsc.completion import grasps as grasps_lib  # noqa: E402
 from jaxsc.completion import result as result_lib  # noqa: E402
 from jaxsc.completion import viewer  # noqa: E402
 from jaxsc.completion.result import CompletionResult  # noqa: E402
-from jaxsc.meshing import marching  # noqa: E402
+from jaxsc.grasping import gripper as gripper_lib  # noqa: E402
+from jaxsc.meshing import export, marching  # noqa: E402
 from jaxsc.meshing.grid import VoxelGrid  # noqa: E402
 from jaxsc.uncertainty import measures, rules  # noqa: E402
 
@@ -96,11 +98,13 @@ def _mesh(server, name):
 def test_the_scene_holds_points_and_both_meshes(shown, folder):
   server, view = shown
   saved = CompletionResult.load(folder)
-  for name in viewer.NODES:
+  layers = ("/points", "/occupied", "/uncertain")  # no grasps.json
+  for name in layers:
     assert server.scene.get_handle_by_name(name) is not None, name
+  assert server.scene.get_handle_by_name("/grasps/0") is None
   points = server.scene.get_handle_by_name("/points").points
   np.testing.assert_allclose(points, saved.points, atol=1e-3)  # float16
-  assert set(view.layers) == set(viewer.NODES)
+  assert set(view.layers) == set(layers)
   # At the result's thresholds the meshes are the saved ones (the fields
   # went through float16).
   for name, mesh in (("/occupied", saved.occupied_mesh),
@@ -133,6 +137,39 @@ def test_sliders_rethreshold_the_stored_fields(shown):
   np.testing.assert_allclose(_mesh(server, "/occupied")[0], before)
   # tau_u cannot go below the result's own: the file keeps nothing there.
   assert view.tau_u.min == pytest.approx(TAU_U)
+
+
+def test_grasps_are_drawn_green_or_orange_and_toggle(folder, tmp_path):
+  hands = np.tile(np.eye(4), (12, 1, 1))
+  hands[:, 0, 3] = np.linspace(-0.1, 0.1, 12)
+  planned = grasps_lib.ResultGrasps(
+    grasps=gripper_lib.Grasps(hands, np.full(12, 0.03),
+                              np.linspace(1.0, 0.5, 12),
+                              np.zeros((12, 2, 3))),
+    enters_uncertain=np.arange(12) == 1, avoid="none", frame="camera",
+    units="m", gripper=gripper_lib.Gripper(), table_height=None,
+    requested=12, num_candidates=40)
+  grasps_lib.write_grasps(tmp_path / "grasps.json", planned)
+  server = viewer.start_server("127.0.0.1", 0)
+  try:
+    view = viewer.show(server, CompletionResult.load(folder),
+                       grasps_lib.read_grasps(tmp_path / "grasps.json"))
+    names = [f"/grasps/{i}" for i in range(viewer.MAX_GRASPS)]
+    handles = [server.scene.get_handle_by_name(n) for n in names]
+    assert all(h is not None for h in handles)
+    assert server.scene.get_handle_by_name(
+      f"/grasps/{viewer.MAX_GRASPS}") is None  # the best 10 of 12 only
+    green = tuple(export.GRASP_RGBA[:3])
+    assert tuple(handles[0].color) == green
+    assert tuple(handles[1].color) == viewer.RISKY_GRASP_RGBA[:3]
+    # The best hand sits at the first pose: its x centre is -0.1.
+    assert np.asarray(handles[0].vertices)[:, 0].mean() == pytest.approx(
+      -0.1, abs=0.02)
+    assert view.layers["/grasps"].label == "best 10 of 12 grasps"
+    view.layers["/grasps"].value = False
+    assert not server.scene.get_handle_by_name("/grasps").visible
+  finally:
+    viewer.stop_server(server)
 
 
 def test_toggles_hide_layers_and_survive_a_remesh(shown):

@@ -182,3 +182,33 @@ def test_saved_folder_holds_grasps_json_scene_nodes_and_preview(result,
   assert not result_lib.is_complete(plain, preview=False, grasps=True)
   loaded = CompletionResult.load(folder)
   assert len(loaded.occupied_mesh.faces) > 0
+
+
+def test_grasps_json_reads_back_as_written_and_bad_files_are_named(
+    everything, tmp_path):
+  path = tmp_path / "grasps.json"
+  grasps_lib.write_grasps(path, everything)
+  back = grasps_lib.read_grasps(path)
+  for name in ("poses", "widths", "scores", "contacts"):
+    np.testing.assert_allclose(getattr(back.grasps, name),
+                               getattr(everything.grasps, name))
+  np.testing.assert_array_equal(back.enters_uncertain,
+                                everything.enters_uncertain)
+  assert back.enters_uncertain.any()  # avoid="none": some enter the box
+  assert (back.avoid, back.frame, back.units) == ("none", "world", "m")
+  assert back.gripper == everything.gripper
+  assert back.table_height == pytest.approx(everything.table_height)
+  assert (back.requested, back.num_candidates) == (
+    everything.requested, everything.num_candidates)
+  assert len(back.meshes(2)) == 2
+  data = json.loads(path.read_text())
+  data["grasps"][0]["pose"] = [[1.0, 0.0], [0.0, 1.0]]
+  path.write_text(json.dumps(data))
+  with pytest.raises(grasps_lib.InputError, match="grasps.json.*shape"):
+    grasps_lib.read_grasps(path)
+  path.write_text("[1, 2")
+  with pytest.raises(grasps_lib.InputError, match="corrupt JSON"):
+    grasps_lib.read_grasps(path)
+  empty = dict(everything.to_json(), grasps=[])
+  path.write_text(json.dumps(empty))
+  assert len(grasps_lib.read_grasps(path)) == 0
