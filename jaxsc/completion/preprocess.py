@@ -361,6 +361,8 @@ def clean(points: np.ndarray, cleanup: Cleanup, *, source: str,
     points = points[crop_box(frame, *cleanup.crop)]
     counts["crop"] = len(points)
     _require(points, cleanup.min_points, source, "points inside the crop box")
+  if gravity_known:
+    warnings.extend(check_gravity(points, camera_to_gravity, cleanup, rng))
   if cleanup.remove_plane:
     points, plane, note = _remove_plane(points, cleanup, camera_to_gravity,
                                         gravity_known, rng)
@@ -388,6 +390,57 @@ def _require(points, minimum: int, source: str, what: str) -> None:
   if len(points) < minimum:
     raise InputError(source, f"only {len(points)} {what}; at least "
                      f"{minimum} are needed")
+
+
+# A table for the gravity check: at least this share of the points within
+# the inlier distance of one near-horizontal plane.
+TABLE_FRACTION = 0.2
+FLIPPED_GRAVITY = (
+  "the table plane under the object lies above it in the given "
+  "orientation: gravity looks upside down (--gravity points DOWN, towards "
+  "the floor; an accelerometer reads +g UP: give a raw reading as "
+  "--accelerometer; --extrinsic / --pose are camera_to_world in a z-up "
+  "world)")
+
+
+def check_gravity(points: np.ndarray, camera_to_gravity, cleanup: Cleanup,
+                  rng: np.random.Generator) -> list[str]:
+  """A warning when a supplied gravity points against the evident up.
+
+  A camera looks at an object on a table from the table's upper side, so
+  a dominant plane (`TABLE_FRACTION` of the points, within
+  `cleanup.max_plane_tilt_deg` of horizontal either way up) with the camera
+  and most other points on one side says which way is up. If that side is
+  down in the gravity-aligned frame, the given orientation is upside down.
+  Clouds without such a plane (an object cropped from its table) say
+  nothing.
+
+  Args:
+    points: `(n, 3)` camera-frame points, metres.
+    camera_to_gravity: `(4, 4)` from the supplied orientation.
+    cleanup: the plane's inlier distance and tilt.
+    rng: random generator of the RANSAC.
+
+  Returns:
+    `[FLIPPED_GRAVITY]` or `[]`.
+  """
+  gravity_points = _apply(camera_to_gravity, points)
+  plane = fit_plane(gravity_points, cleanup.plane_distance,
+                    cleanup.plane_iterations // 4, rng,
+                    up=np.array([0.0, 0.0, 1.0]),
+                    max_tilt_deg=cleanup.max_plane_tilt_deg)
+  if plane is None:
+    return []
+  distance = gravity_points @ plane[:3] + plane[3]
+  on_plane = np.abs(distance) <= cleanup.plane_distance
+  if on_plane.mean() < TABLE_FRACTION or plane[3] == 0.0:
+    return []
+  # The camera centre (the origin) fixes the table's upper side.
+  up = np.sign(plane[3]) * plane[:3]
+  above = np.sign(plane[3]) * distance[~on_plane] > 0.0
+  if up[2] < 0.0 and above.mean() >= 0.8:
+    return [FLIPPED_GRAVITY]
+  return []
 
 
 def _remove_plane(points, cleanup, camera_to_gravity, gravity_known, rng):

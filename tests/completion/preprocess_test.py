@@ -118,3 +118,24 @@ def test_scale_check_accepts_mugs_and_warns_on_scenes():
 def test_bad_cleanup_options(kwargs):
   with pytest.raises(ValueError, match="Cleanup"):
     preprocess.Cleanup(**kwargs)
+
+
+@pytest.mark.parametrize("remove_plane", [False, True])
+def test_an_upside_down_gravity_is_flagged_by_the_table(table_view,
+                                                        remove_plane):
+  view = table_view
+  cleanup = preprocess.Cleanup(remove_plane=remove_plane)
+
+  def warnings(camera_to_gravity, points=view.points_cam):
+    return preprocess.clean(points, cleanup, source="v",
+                            camera_to_gravity=camera_to_gravity,
+                            gravity_known=True).warnings
+
+  assert preprocess.FLIPPED_GRAVITY not in warnings(view.camera_to_gravity)
+  # Gravity negated: the frame turns half way about its x axis.
+  flipped = np.diag([1.0, -1.0, -1.0, 1.0]) @ view.camera_to_gravity
+  assert preprocess.FLIPPED_GRAVITY in warnings(flipped)
+  # The mug cropped from its table: nothing tells up from down.
+  mug = view.points_cam[~view.table_mask]
+  if not remove_plane:
+    assert preprocess.FLIPPED_GRAVITY not in warnings(flipped, mug)
