@@ -362,7 +362,7 @@ def clean(points: np.ndarray, cleanup: Cleanup, *, source: str,
     counts["crop"] = len(points)
     _require(points, cleanup.min_points, source, "points inside the crop box")
   if gravity_known:
-    warnings.extend(check_gravity(points, camera_to_gravity, cleanup, rng))
+    warnings.extend(check_gravity(points, camera_to_gravity, cleanup))
   if cleanup.remove_plane:
     points, plane, note = _remove_plane(points, cleanup, camera_to_gravity,
                                         gravity_known, rng)
@@ -403,8 +403,8 @@ FLIPPED_GRAVITY = (
   "world)")
 
 
-def check_gravity(points: np.ndarray, camera_to_gravity, cleanup: Cleanup,
-                  rng: np.random.Generator) -> list[str]:
+def check_gravity(points: np.ndarray, camera_to_gravity,
+                  cleanup: Cleanup) -> list[str]:
   """A warning when a supplied gravity points against the evident up.
 
   A camera looks at an object on a table from the table's upper side, so
@@ -419,11 +419,13 @@ def check_gravity(points: np.ndarray, camera_to_gravity, cleanup: Cleanup,
     points: `(n, 3)` camera-frame points, metres.
     camera_to_gravity: `(4, 4)` from the supplied orientation.
     cleanup: the plane's inlier distance and tilt.
-    rng: random generator of the RANSAC.
 
   Returns:
     `[FLIPPED_GRAVITY]` or `[]`.
   """
+  # Its own generator: a check must not change what the caller's draws
+  # (the resampling after cleanup) give.
+  rng = np.random.default_rng(0)
   gravity_points = _apply(camera_to_gravity, points)
   plane = fit_plane(gravity_points, cleanup.plane_distance,
                     cleanup.plane_iterations // 4, rng,
