@@ -17,20 +17,33 @@ surface. Records:
   grasps_per_s                  candidates sampled and checked (grid,
                                 points, table) per second, end to end
                                 (`grasping.plan_grasps`)
+  complete_with_grasps_s        one noisy mug view through
+                                `Model.complete` (128^3 multiresolution,
+                                world frame) and `result.grasps(10)`,
+                                steady state, with the model of
+                                `bm_meshing.bench_model` (the committed
+                                trinary one)
+  result_grasps_s               the `result.grasps(10)` part of it
 """
 
 import itertools
 import os
 import sys
+import tempfile
+import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
+import bm_meshing  # noqa: E402
 import common  # noqa: E402
+import completion_helpers  # noqa: E402
 
 from jaxsc import grasping  # noqa: E402
 from jaxsc.completion import lookup  # noqa: E402
+from jaxsc.data import augment  # noqa: E402
 from jaxsc.meshing.grid import VoxelGrid  # noqa: E402
 from jaxsc.shapes import mugs, occupancy  # noqa: E402
 
@@ -136,7 +149,37 @@ def run() -> list[dict]:
     "grasps_per_s", result.num_candidates / plan_s, "grasps/s", False,
     {**config, "candidates": result.num_candidates,
      "kept": len(result.grasps), "target": 10_000}))
-  return records
+  return records + _complete_with_grasps()
+
+
+def _complete_with_grasps(count: int = 10, iters: int = 3) -> list[dict]:
+  """`complete_with_grasps_s` and `result_grasps_s` (module docstring)."""
+  _, view = completion_helpers.mug_view(float(np.pi))
+  points = augment.augment(view.points_cam, view.normals_cam,
+                           np.random.default_rng(0))
+  with tempfile.TemporaryDirectory() as folder:
+    model, weights = bm_meshing.bench_model(folder)
+    times = {"total": [], "grasps": []}
+    for _ in range(iters + 1):  # the first call compiles: not counted
+      start = time.perf_counter()
+      result = model.complete(points=points,
+                              camera_to_world=view.camera_to_world,
+                              resolution=128, frame="world")
+      middle = time.perf_counter()
+      planned = result.grasps(count)
+      end = time.perf_counter()
+      times["total"].append(end - start)
+      times["grasps"].append(end - middle)
+  config = {"model": weights, "method": model.default_method,
+            "resolution": 128, "frame": "world", "grasps": count,
+            "kept": len(planned), "iters": iters,
+            "load_average_1min": os.getloadavg()[0]}
+  return [common.record("complete_with_grasps_s",
+                        float(np.median(times["total"][1:])), "s", True,
+                        config),
+          common.record("result_grasps_s",
+                        float(np.median(times["grasps"][1:])), "s", True,
+                        config)]
 
 
 if __name__ == "__main__":
