@@ -6,6 +6,7 @@ r"""`jaxsc complete`: complete your own depth data.
   jaxsc complete captures/ --remove_plane --cluster --units mm -o out/
   jaxsc complete depth.png --intrinsics camera_info.yaml --depth_scale 1000 \
       --pose 0.5 0 0.4 0.6272 0.6272 -0.3265 -0.3265 -o out/
+  jaxsc complete capture.bag --topic /camera/depth/points --every 10 -o out/
 
 INPUT is a point cloud in the camera frame (OpenCV axes: x right, y down,
 z forward; .ply, .pcd, .xyz, .npy/.npz (n, 3)) or a depth image (16-bit
@@ -117,6 +118,25 @@ _ACCELEROMETER = _define("string", "accelerometer", None,
                          "pointing UP, so gravity is its negation; its "
                          "magnitude must be 9.81 +- 1.5; instead of "
                          "--gravity")
+_TOPIC = _define("string", "topic", None,
+                 "ROS bag INPUTs (.bag, .db3, .mcap, or a ROS 2 bag folder; "
+                 "pip install 'jaxsc[ros]'): the sensor_msgs/PointCloud2 "
+                 "or depth sensor_msgs/Image topic; each message is a view "
+                 "OUT/<bag stem>_<index>/, posed by the bag's TF")
+_CAMERA_INFO_TOPIC = _define("string", "camera_info_topic", None,
+                             "the depth images' sensor_msgs/CameraInfo; "
+                             "default <topic namespace>/camera_info")
+_WORLD_FRAME = _define("string", "world_frame", None,
+                       "TF frame of a bag's camera_to_world (z up); default "
+                       "the root of the sensor frame's TF tree")
+_EVERY = _define("integer", "every", 1,
+                 "complete every N-th selected message of a bag",
+                 lower_bound=1)
+_START = _define("float", "start", None,
+                 "first message of a bag to complete, seconds from its "
+                 "start")
+_END = _define("float", "end", None,
+               "last message of a bag to complete, seconds from its start")
 _CROP = _define("string", "crop", None,
                 "keep points in the box lo_x lo_y lo_z hi_x hi_y hi_z of the "
                 "output frame (--frame)")
@@ -170,13 +190,17 @@ def expand_inputs(args: list[str], notes: list[str] | None = None
   Sidecars (`.json`), masks (`*_mask.*`, each its depth image's) and colour
   images inside a directory are not inputs (`capture.folder_inputs`); a
   line per directory with colour images goes to `notes`. Missing paths are
-  kept; they fail one by one.
+  kept; they fail one by one. A ROS bag becomes its selected messages
+  (`rosbag.View`s, named by `.stem` as files are).
   """
-  from jaxsc.io import capture
+  from jaxsc.io import capture, rosbag
 
   out = []
   for arg in args:
     path = pathlib.Path(arg)
+    if rosbag.is_bag(path):
+      out.extend(_bag_views(path))
+      continue
     if not path.is_dir():
       out.append(path)
       continue
@@ -188,6 +212,31 @@ def expand_inputs(args: list[str], notes: list[str] | None = None
       notes.append(f"{path}: skipped {len(colour)} colour image(s) "
                    f"({names}{more}): depth images are 16-bit")
   return out
+
+
+def _bag_views(path: pathlib.Path) -> list:
+  """A bag's messages selected by --every, --start and --end.
+
+  Raises:
+    app.UsageError: naming the bag, if it cannot be read or lacks the
+      --topic (listing its topics).
+  """
+  from jaxsc.io import rosbag
+  from jaxsc.io.errors import InputError
+
+  try:
+    bag = rosbag.Bag(path, _TOPIC.value,
+                     camera_info_topic=_CAMERA_INFO_TOPIC.value,
+                     world_frame=_WORLD_FRAME.value)
+  except InputError as err:
+    raise app.UsageError(str(err)) from None
+  views = bag.views(_EVERY.value, _START.value, _END.value)
+  if not views:
+    times = bag.seconds
+    span = f" at {times[0]:.3f} to {times[-1]:.3f} s" if len(times) else ""
+    raise app.UsageError(f"{path}: --start/--end select none of the "
+                         f"{len(times)} message(s) of {_TOPIC.value}{span}")
+  return views
 
 
 def load_flags() -> dict:
@@ -299,7 +348,7 @@ def _captures(paths, names, log, counts):
   reporting bad ones and skipping complete outputs; yields
   `(name, load seconds, capture)`."""
   from jaxsc.completion import result as result_lib
-  from jaxsc.io import capture
+  from jaxsc.io import capture, rosbag
   from jaxsc.io.errors import InputError
 
   out = pathlib.Path(_OUTPUT.value)
@@ -312,7 +361,8 @@ def _captures(paths, names, log, counts):
       continue
     start = time.perf_counter()
     try:
-      loaded = capture.load_capture(path, **load_kwargs)
+      loaded = (path.load(**load_kwargs) if isinstance(path, rosbag.View)
+                else capture.load_capture(path, **load_kwargs))
     except InputError as err:
       log.error(str(err))
       counts["failed"] += 1

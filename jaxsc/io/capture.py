@@ -34,7 +34,8 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 INPUT_SUFFIXES = clouds.CLOUD_SUFFIXES + clouds.ARRAY_SUFFIXES + (
   depth.IMAGE_SUFFIXES)
 
-FRAME_SOURCES = ("extrinsic", "gravity", "sidecar", "assumed upright")
+# "tf": a ROS bag's TF tree (`io.rosbag`).
+FRAME_SOURCES = ("extrinsic", "gravity", "sidecar", "tf", "assumed upright")
 ASSUMED_UPRIGHT = ("no camera pose or gravity given: assumed an upright "
                    "camera (image rows point down, optical axis level)")
 
