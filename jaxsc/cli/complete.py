@@ -29,6 +29,14 @@ writes grasps.json (4x4 poses in the output frame, widths, scores, and
 whether each enters the uncertain region); the best are drawn in
 scene.glb and preview.png.
 
+--watch DIR instead of INPUTs keeps running: each capture already in DIR
+and each one that arrives later is completed once it is whole (a depth
+image's sidecar there, sizes still between two polls), with the model
+loaded and compiled once; outputs already complete are not redone, nothing
+in DIR is changed, symlinks out of DIR are ignored; Ctrl-C or SIGTERM
+stops it (exit 0). It completes one view at a time unless --batch_size is
+given.
+
 Exit status: 0 if every input completed, 1 if any failed (the others still
 run), 2 for a usage error.
 """
@@ -173,6 +181,15 @@ _AVOID = _define("enum", "avoid", "uncertain",
                  "the points and (z-up frames) the table: the uncertain "
                  "region, or none (each grasp still says if it enters it)",
                  enum_values=["uncertain", "none"])
+_WATCH = _define("string", "watch", None,
+                 "complete every capture in this folder and each one that "
+                 "arrives later, until Ctrl-C or SIGTERM (instead of "
+                 "INPUTs)")
+# A new file waits two polls (its size must hold still once): 0.1 s keeps
+# that wait at 0.2 s at most, beside the view's own time.
+_WATCH_INTERVAL = _define("float", "watch_interval", 0.1,
+                          "seconds between two looks at the --watch folder",
+                          lower_bound=0.01)
 
 
 def split_values(text: str | None) -> list[str] | None:
@@ -435,16 +452,20 @@ def _save(result, name: str, seconds: float, log) -> bool:
 
 def complete_files(args: list[str]) -> int:
   """Runs the command on positional arguments; returns the exit status."""
-  if not args:
+  watching = _WATCH.value is not None
+  if watching and (args or not pathlib.Path(_WATCH.value).is_dir()):
+    raise app.UsageError(f"--watch {_WATCH.value}: " + (
+      "give INPUTs or --watch, not both" if args else "no such folder"))
+  if not args and not watching:
     raise app.UsageError("give at least one INPUT (file or directory)")
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
   notes = []
   paths = expand_inputs(args, notes)
-  if not paths:
+  if not paths and not watching:
     raise app.UsageError(f"no input files in {args}")
-  if _MASK.value is not None and len(paths) > 1:
+  if _MASK.value is not None and (len(paths) > 1 or watching):
     raise app.UsageError("--mask is for a single input; give batches their "
                          "masks in sidecar JSON files (or <stem>_mask.png "
                          "beside each depth image)")
@@ -472,6 +493,8 @@ def complete_files(args: list[str]) -> int:
     return 1
   try:
     with atomic.exclusive(_OUTPUT.value):
+      if watching:
+        return _watch_locked(model, kwargs, log)
       return _complete_locked(model, paths, kwargs, log)
   except atomic.FolderBusy as err:
     log.error(f"{_OUTPUT.value}: another `jaxsc complete` run is writing "
@@ -487,30 +510,62 @@ def _complete_locked(model, paths, kwargs, log) -> int:
   log.info(f"completing {len(paths)} input(s) with {model.id} "
            f"({kwargs['method'] or model.default_method})")
   counts = {"failed": 0, "skipped": 0, "done": 0}
-  loaded = []  # (name, seconds) of each capture handed to the model
   from tqdm import tqdm
 
-  def inputs():
-    for name, seconds, item in _captures(paths, output_names(paths), log,
-                                         counts):
-      loaded.append((name, seconds))
-      yield item
-
-  # Each view is written as soon as its batch is done: memory holds one
-  # batch, and a crash loses only the views not yet written.
   with tqdm(total=len(paths), unit="view", file=sys.stderr,
             disable=log.quiet or len(paths) < 2) as bar:
-    for index, result in model.iter_complete(
-        inputs(), batch_size=_BATCH_SIZE.value, return_errors=True,
-        **kwargs):
-      name, seconds = loaded[index]
-      counts["done" if _save(result, name, seconds, log) else "failed"] += 1
-      bar.update(1)
+    complete_paths(model, paths, output_names(paths), kwargs, log, counts,
+                   _BATCH_SIZE.value, lambda: bar.update(1))
   skipped = (f", {counts['skipped']} skipped (complete output there)"
              if counts["skipped"] else "")
   log.info(f"done: {counts['done']} of {len(paths)} input(s) "
            f"completed{skipped}")
   return 0 if counts["failed"] == 0 else 1
+
+
+def complete_paths(model, paths, names, kwargs, log, counts, batch_size,
+                   progress=None) -> None:
+  """Completes input files into OUT/<name>/ (a batch run, or a --watch
+  arrival), counting "done", "failed" and "skipped" views in `counts`."""
+  loaded = []  # (name, seconds) of each capture handed to the model
+
+  def inputs():
+    for name, seconds, item in _captures(paths, names, log, counts):
+      loaded.append((name, seconds))
+      yield item
+
+  # Each view is written as soon as its batch is done: memory holds one
+  # batch, and a crash loses only the views not yet written.
+  for index, result in model.iter_complete(
+      inputs(), batch_size=batch_size, return_errors=True, **kwargs):
+    name, seconds = loaded[index]
+    counts["done" if _save(result, name, seconds, log) else "failed"] += 1
+    if progress is not None:
+      progress()
+
+
+def _watch_locked(model, kwargs, log) -> int:
+  """`complete_files`' work under --watch, with the output folder's lock
+  held."""
+  from jaxsc.cli import watch
+  from jaxsc.completion import result as result_lib
+
+  atomic.remove_stale_folders(_OUTPUT.value)
+  out, counts = pathlib.Path(_OUTPUT.value), {"failed": 0, "skipped": 0,
+                                             "done": 0}
+  # One view at a time by default: a lone arrival padded to a batch
+  # would cost a batch's time.
+  batch_size = _BATCH_SIZE.value if _BATCH_SIZE.present else 1
+  log.info(f"watching {_WATCH.value} with {model.id} "
+           f"({kwargs['method'] or model.default_method}); Ctrl-C stops")
+  return watch.watch(
+    _WATCH.value, lambda items: complete_paths(
+      model, [path for path, _ in items], [name for _, name in items],
+      kwargs, log, counts, batch_size),
+    is_done=lambda name: result_lib.is_complete(
+      out / name, _formats(), _PREVIEW.value, _GRASPS.value > 0),
+    needs_sidecar=_INTRINSICS.value is None,
+    interval=_WATCH_INTERVAL.value, batch_size=batch_size, log=log)
 
 
 def main(argv: list[str]) -> int:
