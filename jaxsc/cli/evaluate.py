@@ -9,16 +9,22 @@ r"""`jaxsc evaluate`: score models on a dataset split, as the paper's tables.
 Each --model (a committed name or a .npz) with its --method (given once per
 model, or left out for every model's own) fills one column: IoU, F1,
 precision, recall of the occupied and uncertain regions at the labelled
-query points, Chamfer-L1 of the occupied mesh (extracted as `jaxsc
-complete` does, at --resolution), and the grasp risks GER, GCR, GMR with
-uncertainty ignored and considered. Thresholds are each model's tuned ones
+query points, Chamfer-L1 of the occupied and of the uncertain region's mesh
+(extracted as `jaxsc complete` does, at --resolution; the true uncertain
+region is rebuilt on a grid of --uncertain_cells per object size), and the
+grasp risks GER, GCR, GMR with uncertainty ignored and considered. Empty
+predictions count as failures (IoU, precision, recall 0, CD 1 object size)
+and are counted in the summary. Thresholds are each model's tuned ones
 (`jaxsc sweep --write_model`) at --operating_point (default safe where
 stored, else iou) unless --threshold/--uncertain_threshold set them for
 every column.
 
 Writes OUT/views.csv (one row per column and view; metric values are
 fractions, CD in ground-truth extents), OUT/summary.md (the table in
-percent, CD x100) and OUT/summary.json, and prints the table.
+percent, CD x100, then every figure as `mean [lo, hi] (views)` with its
+95 % bootstrap interval over the views, --bootstrap resamples seeded by
+--seed, and the empty predictions) and OUT/summary.json (the same numbers),
+and prints the table.
 
 Exit status: 0 on success, 1 if a model or the dataset cannot be read, 2
 for a usage error.
@@ -54,6 +60,13 @@ _CHAMFER = _define("bool", "chamfer", True,
 _CHAMFER_SAMPLES = _define("integer", "chamfer_samples", 100_000,
                            "surface samples per mesh for Chamfer-L1",
                            lower_bound=1)
+_UNCERTAIN_CELLS = _define(
+  "integer", "uncertain_cells", 64,
+  "grid nodes per object size of the true uncertain region's mesh (0: no "
+  "uncertain Chamfer-L1)", lower_bound=0)
+_BOOTSTRAP = _define("integer", "bootstrap", 1000,
+                     "bootstrap resamples of the views for the summary's "
+                     "95 % intervals (0: off)", lower_bound=0)
 _POINT = _define("enum", "operating_point", None,
                  "each model's tuned (tau, tau_u) pair: safe or iou; "
                  "default safe where the model stores it, else iou",
@@ -128,6 +141,9 @@ def evaluate() -> int:
   def log(text):
     print(text, file=sys.stderr)
 
+  if 0 < _UNCERTAIN_CELLS.value < 4:
+    raise app.UsageError(f"--uncertain_cells must be 0 (off) or at least 4, "
+                         f"got {_UNCERTAIN_CELLS.value}")
   columns_in = pairs(_MODEL.value, _METHOD.value)
   loaded = _load(columns_in, log)
   if loaded is None:
@@ -138,7 +154,7 @@ def evaluate() -> int:
   protocol, total, num_views = found
   names = column_names([s.method for _, s in loaded],
                        [m.name for m, _ in loaded])
-  rows, means, columns = [], {}, {}
+  rows, means, columns, intervals, empty = [], {}, {}, {}, {}
   for name, (model, settings) in zip(names, loaded, strict=True):
     if not _DATA.quiet.value:
       log(f"{name}: {model.id}, tau {settings.threshold:.3g}, tau_u "
@@ -154,6 +170,7 @@ def evaluate() -> int:
           uncertain_threshold=settings.uncertain_threshold,
           resolution=_RESOLUTION.value, multires=_MULTIRES.value,
           chamfer=_CHAMFER.value, chamfer_samples=_CHAMFER_SAMPLES.value,
+          uncertain_cells=_UNCERTAIN_CELLS.value,
           max_views=_DATA.max_views.value,
           batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
           seed=_DATA.seed.value, progress=bar.update)
@@ -162,6 +179,9 @@ def evaluate() -> int:
         return 1
     rows += [{"column": name, **row} for row in column_rows]
     means[name] = views.mean_view_metrics(column_rows)
+    intervals[name] = views.view_intervals(column_rows, _BOOTSTRAP.value,
+                                           _DATA.seed.value)
+    empty[name] = report.empty_predictions(column_rows)
     columns[name] = {"model": model.id, "path": str(model.path),
                      "method": settings.method,
                      "threshold": settings.threshold,
@@ -174,16 +194,22 @@ def evaluate() -> int:
           "mesh grid": f"{_RESOLUTION.value}^3"
           + (" multiresolution" if _MULTIRES.value else " dense"),
           "chamfer": (f"{_CHAMFER_SAMPLES.value} samples per surface"
+                      + (f", true uncertain region on {_UNCERTAIN_CELLS.value}"
+                         " nodes per object size"
+                         if _UNCERTAIN_CELLS.value else "")
                       if _CHAMFER.value else "off"),
           "inputs": ("Algorithm 1 noise" if _DATA.augment.value else "clean")
           + f", seed {_DATA.seed.value}"}
   out = pathlib.Path(_DATA.output.value)
   report.write_csv(out / "views.csv", rows)
   coverage = report.coverage_markdown(rows)
+  resampling = {"samples": _BOOTSTRAP.value, "seed": _DATA.seed.value,
+                "confidence": 0.95}
   atomic.write_text(out / "summary.md", report.summary_markdown(
-    means, columns, info) + coverage)
+    means, columns, info) + coverage + "\n" + report.intervals_markdown(
+      intervals, empty, resampling))
   atomic.write_text(out / "summary.json", report.summary_json(
-    means, columns, info))
+    means, columns, info, intervals, empty, resampling))
   print(report.summary_table(means))
   print(coverage)
   if not _DATA.quiet.value:

@@ -62,8 +62,7 @@ def build_object(config: DatasetConfig, index: int,
     shape = objects.make_shape(source)
   except meshes.MeshError as e:
     return {}, {**meta, "refused": str(e)}
-  seeds = np.random.SeedSequence([config.seed, index, _OBJECT_STREAM])
-  query_seed, *view_seeds = seeds.spawn(1 + config.views_per_object)
+  query_seed, view_seeds = object_seeds(config, index)
   points, kinds = queries.sample_queries(
     shape.mesh, np.random.default_rng(query_seed), config.queries)
   oracle = OccupancyOracle(shape.mesh)
@@ -91,6 +90,16 @@ def build_object(config: DatasetConfig, index: int,
     view_status={s: sum(r.status == s for r in regions)
                  for s in dataset_lib.VIEW_STATUS})
   return arrays, meta
+
+
+def object_seeds(config: DatasetConfig, index: int
+                 ) -> tuple[np.random.SeedSequence,
+                            list[np.random.SeedSequence]]:
+  """`(query seed, [seed of each view])` of object `index`: what rebuilds
+  its views exactly (`jaxsc.evaluation.uncertain_truth`)."""
+  seeds = np.random.SeedSequence([config.seed, index, _OBJECT_STREAM])
+  query_seed, *view_seeds = seeds.spawn(1 + config.views_per_object)
+  return query_seed, view_seeds
 
 
 def random_view(config: DatasetConfig, shape, rng: np.random.Generator,

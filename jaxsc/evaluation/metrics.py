@@ -8,6 +8,13 @@ percent) and NaN where a ratio is 0/0 (e.g. the uncertain IoU of a view with
 neither ground-truth nor predicted uncertain points), so averages over views
 use `nanmean`.
 
+An empty prediction is a failure, never dropped from a mean: where the view
+has true positives, IoU, recall and F1 are 0 (their counts say so) and
+precision, 0/0 by its counts, is counted as 0 (torchmetrics' zero-division
+value, which the official `eval_occupancy` uses); GMR, the occupied
+prediction's miss share, is then 1. Only a view with neither true nor
+predicted points of a region leaves that region's scores undefined.
+
   * Occupied region: positives `label == 1`; ground-truth uncertain points
     are negatives, as in the official `eval_occupancy`.
   * Uncertain region: positives `label == 2`.
@@ -27,8 +34,11 @@ use `nanmean`.
     blocks, each point counted once. "Uncertainty ignored" evaluates them
     with an empty uncertain prediction.
 
-Chamfer-L1 is in units of the ground-truth mesh's largest bounding-box
-extent (the paper prints it x100).
+Chamfer-L1 is in units of the ground-truth object's largest bounding-box
+extent (the paper prints it x100), for the occupied mesh and for the
+uncertain region's mesh alike. It is NaN where the ground-truth surface is
+empty (a view without a true uncertain region) and `EMPTY_CHAMFER` (1.0,
+one object size) where the prediction is empty but the truth is not.
 """
 
 from __future__ import annotations
@@ -41,6 +51,11 @@ import numpy as np
 import scipy.spatial
 
 FREE, OCCUPIED, UNCERTAIN = 0, 1, 2
+# Chamfer-L1 of an empty prediction against a non-empty truth, in object
+# sizes: a fixed failure value that any prediction near the object beats
+# (two surfaces inside the object's box are on average well under one
+# size apart), so a missing region never scores better than a wrong one.
+EMPTY_CHAMFER = 1.0
 
 
 class Confusion(NamedTuple):
@@ -102,11 +117,14 @@ def scores(counts: Confusion) -> dict[str, np.ndarray]:
   Returns:
     `{"iou", "precision", "recall", "f1"}` of `(...)` fractions, NaN on 0/0.
     F1 is `2 TP / (2 TP + FP + FN)`, equal to `2PR / (P + R)` where defined
-    and 0 when there are positives but no true positives.
+    and 0 when there are positives but no true positives. Precision of an
+    empty prediction (`TP + FP == 0`) is 0 where there are positives
+    (`TP + FN > 0`), so the failure enters means (module docstring).
   """
   tp, fp, fn = counts.tp, counts.fp, counts.fn
+  missed = (np.asarray(tp + fp) == 0) & (np.asarray(tp + fn) > 0)
   return {"iou": _ratio(tp, tp + fp + fn),
-          "precision": _ratio(tp, tp + fp),
+          "precision": np.where(missed, 0.0, _ratio(tp, tp + fp)),
           "recall": _ratio(tp, tp + fn),
           "f1": _ratio(2 * tp, 2 * tp + fp + fn)}
 
@@ -144,7 +162,9 @@ def grasp_risks(labels, pred_occupied, pred_uncertain
       overlap `pred_occupied` (GER counts such points once).
 
   Returns:
-    `{"gcr", "gmr", "ger"}` of `(...)` fractions, NaN on 0/0.
+    `{"gcr", "gmr", "ger"}` of `(...)` fractions, NaN on 0/0, except that
+    GMR of an empty occupied prediction is 1 where the view has occupied
+    points (precision 0, module docstring).
 
   References:
     Humt et al., "Shape Completion with Prediction of Uncertain Regions",
@@ -166,7 +186,8 @@ def grasp_risks(labels, pred_occupied, pred_uncertain
   fp_occ, tn_occ = count(gt_free & occ), count(gt_free & ~occ)
   blocked = count(gt_free & (occ | unc))
   return {"gcr": _ratio(fn_occ + fn_unc, tp_occ + fn_occ + tp_unc + fn_unc),
-          "gmr": _ratio(fp_occ, fp_occ + tp_occ),
+          "gmr": np.where((fp_occ + tp_occ == 0) & (count(gt_occ) > 0),
+                          1.0, _ratio(fp_occ, fp_occ + tp_occ)),
           "ger": _ratio(blocked, fp_occ + tn_occ)}
 
 
@@ -302,12 +323,14 @@ def chamfer_l1_points(pred_points, gt_points, centre, extent: float
 
 
 def chamfer_l1(pred_mesh, gt_mesh, num_samples: int = 100_000,
-               seed: int = 0) -> float:
+               seed: int = 0, reference=None) -> float:
   """Chamfer-L1 between a predicted and a ground-truth surface.
 
   Both surfaces are sampled with `num_samples` points (the same seed, so
   identical meshes give exactly 0) and normalised by the ground truth's
-  bounding box (centre, largest extent), as the official `eval_mesh`.
+  bounding box (centre, largest extent), as the official `eval_mesh`; a
+  region's surfaces (the uncertain region) are normalised by the whole
+  object's box instead, passed as `reference`.
 
   Args:
     pred_mesh: object with `vertices (v, 3)` and `faces (f, 3)` (e.g. a
@@ -315,19 +338,30 @@ def chamfer_l1(pred_mesh, gt_mesh, num_samples: int = 100_000,
     gt_mesh: the ground-truth mesh, same frame.
     num_samples: points per surface.
     seed: seed of the sampling.
+    reference: `(v, 3)` vertices whose bounding box normalises; default
+      `gt_mesh.vertices`.
 
   Returns:
-    CD-L1 in units of the ground truth's largest extent (x100 in the
-    paper's tables); NaN if the prediction has no faces.
+    CD-L1 in units of the reference's largest extent (x100 in the paper's
+    tables); NaN if the ground truth has no faces, else `EMPTY_CHAMFER` if
+    the prediction has none.
   """
-  if len(pred_mesh.faces) == 0:
+  if len(gt_mesh.faces) == 0:
     return math.nan
-  centre, extent = normalization(gt_mesh.vertices)
+  if len(pred_mesh.faces) == 0:
+    return EMPTY_CHAMFER
+  centre, extent = normalization(gt_mesh.vertices if reference is None
+                                 else reference)
   pred = sample_surface(pred_mesh.vertices, pred_mesh.faces, num_samples,
                         np.random.default_rng(seed))
   gt = sample_surface(gt_mesh.vertices, gt_mesh.faces, num_samples,
                       np.random.default_rng(seed))
   return chamfer_l1_points(pred, gt, centre, extent)
+
+
+def metric_entries(rows: Sequence[Mapping]) -> list[dict]:
+  """The metric entries ("region/name" keys) of each per-view row."""
+  return [{k: v for k, v in row.items() if "/" in k} for row in rows]
 
 
 def mean_metrics(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:

@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from jaxsc import atomic
-from jaxsc.evaluation import metrics
+from jaxsc.evaluation import bootstrap, metrics
 
 # (row label, metric key suffix, higher is better); all printed x100.
 _REGION_ROWS = (("IoU", "iou", True), ("F1", "f1", True),
@@ -121,6 +121,108 @@ def finite_or_none(value) -> float | None:
   return None if math.isnan(value) else value
 
 
+# Figures of the interval table beyond the paper's table: handle coverage.
+_HANDLE_ROWS = (("handle recall", "handle/recall", "pct"),
+                ("handle in mesh", "handle/recall_mesh", "pct"),
+                ("handle in region", "handle/recall_uncertain", "pct"),
+                ("unc vol / handle", "handle/volume_ratio", "x"),
+                ("unc vol / body", "handle/body_ratio", "x"))
+
+
+def interval_rows() -> list[tuple[str, str, str]]:
+  """`(label, metric key, "pct" or "x")` of every figure with an interval:
+  the paper's table, block by block, then the handle coverage."""
+  out = []
+  for groups, rows in _BLOCKS:
+    for title, prefix in groups:
+      out += [(f"{title}: {name}", f"{prefix}/{key}", "pct")
+              for name, key, _ in rows]
+  return out + list(_HANDLE_ROWS)
+
+
+def empty_predictions(rows: Sequence[Mapping]) -> dict[str, int]:
+  """How many views predict nothing, per region, at points and as meshes.
+
+  Args:
+    rows: one column's `views.evaluate_views` rows.
+
+  Returns:
+    `{"views", "truly_uncertain"` (views with true uncertain points),
+    `"occupied_points", "occupied_mesh", "uncertain_points",
+    "uncertain_mesh"` (all views), `"uncertain_points_truly_uncertain",
+    "uncertain_mesh_truly_uncertain"}`: view counts; a mesh count is of
+    views whose mesh was extracted and has no face.
+  """
+  def empty(row, region, kind):
+    if kind == "points":
+      return int(row[f"num_predicted_{region}"]) == 0
+    return float(row[f"{region}/faces"]) == 0  # NaN (no mesh): False
+
+  truly = [r for r in rows if int(r["num_uncertain"]) > 0]
+  out = {"views": len(rows), "truly_uncertain": len(truly)}
+  for region in ("occupied", "uncertain"):
+    for kind in ("points", "mesh"):
+      out[f"{region}_{kind}"] = sum(empty(r, region, kind) for r in rows)
+  for kind in ("points", "mesh"):
+    out[f"uncertain_{kind}_truly_uncertain"] = sum(
+      empty(r, "uncertain", kind) for r in truly)
+  return out
+
+
+def _interval_cell(value: bootstrap.Interval, kind: str) -> str:
+  """`mean [lo, hi] (n)` in the table's units."""
+  if math.isnan(value.mean):
+    return "-"
+  scale, digits = (100.0, 2) if kind == "pct" else (1.0, 3)
+  text = f"{scale * value.mean:.{digits}f}"
+  if not math.isnan(value.lo):
+    text += f" [{scale * value.lo:.{digits}f}, {scale * value.hi:.{digits}f}]"
+  return f"{text} ({value.views})"
+
+
+def intervals_markdown(
+    intervals: Mapping[str, Mapping[str, bootstrap.Interval]],
+    empty: Mapping[str, Mapping[str, int]], resampling: Mapping) -> str:
+  """The bootstrap intervals of every figure and the empty predictions.
+
+  Args:
+    intervals: `{column: bootstrap.bootstrap_intervals(...)}`.
+    empty: `{column: empty_predictions(rows)}`.
+    resampling: `{"samples", "seed", "confidence"}` of the intervals.
+
+  Returns:
+    Markdown: one table of `mean [lo, hi] (views)` (percent, CD x100,
+    volume ratios as ratios), one of empty-prediction counts.
+  """
+  columns = list(intervals)
+  if resampling["samples"]:
+    lines = [f"{100 * resampling['confidence']:.0f} % bootstrap intervals "
+             f"({resampling['samples']} resamples of the views, seed "
+             f"{resampling['seed']}): mean [lo, hi] (views with a value)."]
+  else:
+    lines = ["Means (views with a value); bootstrap off."]
+  lines += ["", "| figure | " + " | ".join(columns) + " |",
+            "|---|" + "---|" * len(columns)]
+  for label, key, kind in interval_rows():
+    cells = [_interval_cell(intervals[c].get(
+      key, bootstrap.Interval(math.nan, math.nan, math.nan, 0)), kind)
+      for c in columns]
+    lines.append(f"| {label} | " + " | ".join(cells) + " |")
+  lines += ["", "Views with an empty prediction (scored as failures: IoU, "
+            f"precision, recall 0, CD {100 * metrics.EMPTY_CHAMFER:g}), at "
+            "the query points / as a mesh:",
+            "", "| column | views | occupied | uncertain | uncertain, of "
+            "views with a true region |", "|---|---|---|---|---|"]
+  for column in columns:
+    e = empty[column]
+    lines.append(
+      f"| {column} | {e['views']} | {e['occupied_points']} / "
+      f"{e['occupied_mesh']} | {e['uncertain_points']} / "
+      f"{e['uncertain_mesh']} | {e['uncertain_points_truly_uncertain']} / "
+      f"{e['uncertain_mesh_truly_uncertain']} of {e['truly_uncertain']} |")
+  return "\n".join(lines) + "\n"
+
+
 def summary_markdown(means: Mapping[str, Mapping[str, float]],
                      columns: Mapping[str, Mapping], info: Mapping) -> str:
   """`summary.md`: the settings, each column's model, the paper's table.
@@ -132,7 +234,8 @@ def summary_markdown(means: Mapping[str, Mapping[str, float]],
     info: `{name: value}` lines of the header (dataset, split, ...).
 
   Returns:
-    Markdown text.
+    Markdown text; `intervals_markdown` follows it in `jaxsc evaluate`'s
+    file.
   """
   lines = ["# jaxsc evaluate", ""]
   lines += [f"- {key}: {value}" for key, value in info.items()]
@@ -150,12 +253,33 @@ def summary_markdown(means: Mapping[str, Mapping[str, float]],
 
 
 def summary_json(means: Mapping[str, Mapping[str, float]],
-                 columns: Mapping[str, Mapping], info: Mapping) -> str:
-  """`summary.json`: what `summary_markdown` shows, NaN as null."""
-  data = {"info": dict(info), "columns": {
-    name: {**column, "metrics": {k: finite_or_none(v) for k, v in
-                                 means[name].items()}}
-    for name, column in columns.items()}}
+                 columns: Mapping[str, Mapping], info: Mapping,
+                 intervals: Mapping[str, Mapping[str, bootstrap.Interval]]
+                 | None = None,
+                 empty: Mapping[str, Mapping[str, int]] | None = None,
+                 resampling: Mapping | None = None) -> str:
+  """`summary.json`: what `summary_markdown` shows, NaN as null.
+
+  Each column holds `metrics` (`{key: mean}`, as before) and, where given,
+  `intervals` (`{key: {"mean", "lo", "hi", "views"}}`) and
+  `empty_predictions` (`empty_predictions`); `resampling` (samples,
+  seed, confidence) goes to "bootstrap", beside `info`.
+  """
+  data = {"info": dict(info)}
+  if resampling is not None:
+    data["bootstrap"] = dict(resampling)
+  data["columns"] = {}
+  for name, column in columns.items():
+    entry = {**column, "metrics": {k: finite_or_none(v) for k, v in
+                                   means[name].items()}}
+    if intervals is not None:
+      entry["intervals"] = {
+        k: {"mean": finite_or_none(v.mean), "lo": finite_or_none(v.lo),
+            "hi": finite_or_none(v.hi), "views": v.views}
+        for k, v in intervals[name].items()}
+    if empty is not None:
+      entry["empty_predictions"] = dict(empty[name])
+    data["columns"][name] = entry
   return json.dumps(data, indent=1) + "\n"
 
 
@@ -185,8 +309,7 @@ def grouped_means(rows: Sequence[Mapping], key: str
     groups.setdefault(str(row[key]), []).append(row)
   out = {}
   for name in sorted(groups):
-    means = metrics.mean_metrics([{k: v for k, v in r.items() if "/" in k}
-                                  for r in groups[name]])
+    means = metrics.mean_metrics(metrics.metric_entries(groups[name]))
     out[name] = {**means, "views": len(groups[name])}
   return out
 

@@ -21,7 +21,15 @@ For each view:
     (`Model.region_grids`, `completion.region_meshes`), against the ground-truth
     mesh rebuilt from the manifest's source; both are in the view's net
     frame and normalised by the ground truth's bounding box
-    (`metrics.chamfer_l1`).
+    (`metrics.chamfer_l1`);
+  * Chamfer-L1 of the uncertain region's mesh (as `complete` filters it)
+    against the true region's mesh, rebuilt on a grid the way the labels
+    were made (`uncertain_truth.UncertainTruth`), normalised by the same
+    object box; NaN where the view has no true uncertain region.
+
+An empty prediction scores as the failure it is (`metrics`' docstring):
+IoU, precision, recall 0, CD `metrics.EMPTY_CHAMFER`; each row says how
+many query points each region predicts, so reports count empty ones.
 
 Values are fractions (CD in ground-truth extents); `report.summary_table`
 prints percent and CD x100.
@@ -46,7 +54,7 @@ from jaxsc.completion import settings as settings_lib
 from jaxsc.data import augment as augment_lib
 from jaxsc.data import dataset as dataset_lib
 from jaxsc.data import objects, pipeline
-from jaxsc.evaluation import metrics
+from jaxsc.evaluation import bootstrap, metrics, uncertain_truth
 from jaxsc.geometry import cameras, frames
 from jaxsc.meshing import chunks
 from jaxsc.types import PointCloud
@@ -228,6 +236,7 @@ def evaluate_views(model: completion.Model, root: str, *,
                    uncertain_threshold: float | None = None,
                    resolution: int = 128, multires: bool = True,
                    chamfer: bool = True, chamfer_samples: int = 100_000,
+                   uncertain_cells: int = 64,
                    max_views: int | None = None, batch_size: int = 4,
                    augment: bool = True, seed: int = 0,
                    progress: Callable[[int], None] | None = None
@@ -247,6 +256,8 @@ def evaluate_views(model: completion.Model, root: str, *,
     chamfer: extract the meshes and score the occupied one; False skips
       the grid, leaving the point metrics.
     chamfer_samples: surface samples per mesh.
+    uncertain_cells: grid nodes per object size of the true uncertain
+      region's mesh; 0 skips the uncertain CD (NaN).
     max_views: at most this many views, evenly spread (`select_views`).
     batch_size: views per compiled call.
     augment: Algorithm 1's noise on the inputs.
@@ -256,17 +267,20 @@ def evaluate_views(model: completion.Model, root: str, *,
   Returns:
     One dict per view: `view`, `object`, `kind` and `tags` of its shape,
     `handle_view` ("hidden", "visible", "none"), `num_queries`,
-    `num_uncertain` (ground-truth uncertain points), the
-    `metrics.view_metrics` and `metrics.handle_coverage` keys,
-    `occupied/chamfer_l1`, `occupied/faces`, `uncertain/faces` (NaN
-    without `chamfer`) and `seconds`, plus the model id, method and
-    thresholds.
+    `num_uncertain` (ground-truth uncertain points),
+    `num_predicted_occupied` and `num_predicted_uncertain` (predicted
+    query points), the `metrics.view_metrics` and `metrics.handle_coverage`
+    keys, `occupied/chamfer_l1`, `uncertain/chamfer_l1`, `occupied/faces`,
+    `uncertain/faces` (NaN without `chamfer`) and `seconds`, plus the
+    model id, method and thresholds.
   """
   settings = model.settings(method=method, threshold=threshold,
                             uncertain_threshold=uncertain_threshold,
                             resolution=resolution, multires=multires,
                             seed=seed)
   truth = GroundTruth(root) if chamfer else None
+  region_truth = (uncertain_truth.UncertainTruth(root, uncertain_cells)
+                  if chamfer and uncertain_cells else None)
   dataset = dataset_lib.Dataset(root)
   config = pipeline_config(model, augment=augment, seed=seed)
   rows = []
@@ -290,8 +304,8 @@ def evaluate_views(model: completion.Model, root: str, *,
       row = _point_row(model, settings, element,
                        regions.occupied[i, :count],
                        regions.uncertain[i, :count], params or {})
-      row.update(_mesh_row(model, settings, grids, i, element, truth,
-                           chamfer_samples))
+      row.update(_mesh_row(model, settings, grids, i, element,
+                           (truth, region_truth), chamfer_samples))
       row["seconds"] = seconds + time.perf_counter() - clock
       rows.append(row)
     if progress is not None:
@@ -308,8 +322,23 @@ def mean_view_metrics(rows: Sequence[Mapping]) -> dict[str, float]:
   Returns:
     `metrics.mean_metrics` of the metric keys, NaN entries ignored.
   """
-  return metrics.mean_metrics([{k: v for k, v in row.items() if "/" in k}
-                               for row in rows])
+  return metrics.mean_metrics(metrics.metric_entries(rows))
+
+
+def view_intervals(rows: Sequence[Mapping], samples: int = 1000,
+                   seed: int = 0) -> dict[str, bootstrap.Interval]:
+  """`mean_view_metrics` with 95 % bootstrap intervals over the views.
+
+  Args:
+    rows: `evaluate_views` rows.
+    samples: bootstrap resamples (0: means only).
+    seed: seeds the resampling.
+
+  Returns:
+    `bootstrap.bootstrap_intervals` of the metric keys.
+  """
+  return bootstrap.bootstrap_intervals(metrics.metric_entries(rows),
+                                     samples, seed)
 
 
 def handle_view(element: Mapping) -> str:
@@ -344,18 +373,28 @@ def _point_row(model, settings, element, occupied, uncertain,
           "kind": kind, "tags": tags, "handle_view": handle_view(element),
           "num_queries": len(labels),
           "num_uncertain": int(np.sum(labels == metrics.UNCERTAIN)),
+          "num_predicted_occupied": int(np.sum(occupied)),
+          "num_predicted_uncertain": int(np.sum(uncertain)),
           **{k: float(v) for k, v in values.items()}}
 
 
-def _mesh_row(model, settings, grids, i, element, truth, samples) -> dict:
+def _mesh_row(model, settings, grids, i, element, truths, samples) -> dict:
   if grids is None:
-    return {"occupied/chamfer_l1": math.nan, "occupied/faces": math.nan,
+    return {"occupied/chamfer_l1": math.nan,
+            "uncertain/chamfer_l1": math.nan, "occupied/faces": math.nan,
             "uncertain/faces": math.nan}
+  truth, region_truth = truths
   occupied, uncertain = completion.region_meshes(
     grids.occupied[i], grids.uncertain[i], grids.fields, settings,
     padding=model.padding)
+  solid = truth.net_mesh(element)
+  region_cd = math.nan
+  if region_truth is not None:
+    region_cd = metrics.chamfer_l1(
+      uncertain, region_truth.net_mesh(element, model.padding),
+      num_samples=samples, seed=settings.seed, reference=solid.vertices)
   return {"occupied/chamfer_l1": metrics.chamfer_l1(
-            occupied, truth.net_mesh(element), num_samples=samples,
-            seed=settings.seed),
+            occupied, solid, num_samples=samples, seed=settings.seed),
+          "uncertain/chamfer_l1": region_cd,
           "occupied/faces": len(occupied.faces),
           "uncertain/faces": len(uncertain.faces)}

@@ -3,6 +3,8 @@
 import csv
 import json
 import os
+import pathlib
+import subprocess
 import sys
 
 import numpy as np
@@ -16,7 +18,7 @@ from jaxsc.cli import evaluate, main, sweep  # noqa: E402
 from jaxsc.completion import model as model_lib  # noqa: E402
 
 FAST = ["--resolution=32", "--chamfer_samples=2000", "--batch_size=2",
-        "--quiet"]
+        "--uncertain_cells=24", "--bootstrap=200", "--quiet"]
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +79,53 @@ def test_evaluate_fills_one_column_per_model_and_method(root, models,
     assert f"{cd:.2f}" in printed
   assert "split: test" in markdown and "32^3" in markdown
   assert not list(out.glob(".*tmp"))
+  _check_intervals_and_empty(out, rows, summary, markdown)
+  _check_quality_table_reads(out, tmp_path)
+
+
+def _check_intervals_and_empty(out, rows, summary, markdown):
+  """Every figure's interval in summary.json and .md; empty counts."""
+  assert summary["bootstrap"] == {"samples": 200, "seed": 0,
+                                  "confidence": 0.95}
+  for name, column in summary["columns"].items():
+    mine = [r for r in rows if r["column"] == name]
+    intervals = column["intervals"]
+    for key in ("occupied/iou", "uncertain/iou", "considered/gcr",
+                "occupied/chamfer_l1", "uncertain/chamfer_l1"):
+      assert key in intervals
+    iou = intervals["occupied/iou"]
+    assert iou["mean"] == pytest.approx(column["metrics"]["occupied/iou"])
+    assert iou["lo"] <= iou["mean"] <= iou["hi"] and iou["views"] == 2
+    # The uncertain CD is defined on views with a true region only.
+    truly = [r for r in mine if int(r["num_uncertain"]) > 0]
+    values = [float(r["uncertain/chamfer_l1"]) for r in mine]
+    assert np.isfinite(values).sum() <= len(truly)
+    assert intervals["uncertain/chamfer_l1"]["views"] == (
+      np.isfinite(values).sum())
+    empty = column["empty_predictions"]
+    assert empty["views"] == 2 and empty["truly_uncertain"] == len(truly)
+    assert empty["uncertain_points"] == sum(
+      int(r["num_predicted_uncertain"]) == 0 for r in mine)
+    assert empty["occupied_mesh"] == sum(
+      float(r["occupied/faces"]) == 0 for r in mine)
+  mean = 100 * summary["columns"]["trinary"]["intervals"]["occupied/iou"][
+    "mean"]
+  assert f"| occupied region: IoU | {mean:.2f} [" in markdown
+  assert "bootstrap intervals (200 resamples" in markdown
+  assert "Views with an empty prediction" in markdown
+
+
+def _check_quality_table_reads(out, tmp_path):
+  """experiments/quality_table.py still reads the evaluation's files."""
+  script = (pathlib.Path(__file__).parents[2] / "experiments"
+            / "quality_table.py")
+  table = tmp_path / "quality.md"
+  subprocess.run([sys.executable, str(script), f"--eval=test={out}",
+                  f"--output={table}"], check=True)
+  text = table.read_text()
+  assert "| test | trinary |" in text and "| test | gradient |" in text
+  assert json.loads(table.with_suffix(".json").read_text())["test"][
+    "trinary"]["groups"]["all"]["views"] == 2
 
 
 def test_evaluate_point_metrics_only(root, models, tmp_path):
@@ -87,7 +136,17 @@ def test_evaluate_point_metrics_only(root, models, tmp_path):
   assert code == 0
   rows = _read_csv(out / "views.csv")
   assert len(rows) == 2 and rows[0]["occupied/chamfer_l1"] == "nan"
+  assert rows[0]["uncertain/chamfer_l1"] == "nan"
   assert {r["threshold"] for r in rows} == {"0.4"}
+  # --bootstrap=0: the means alone; meshes not extracted are not empty.
+  off = _run(evaluate, f"--model={models['trinary']}", f"--dataset={root}",
+             f"--output={out}", "--nochamfer", *FAST, "--bootstrap=0")
+  assert off == 0
+  summary = json.loads((out / "summary.json").read_text())
+  column = summary["columns"]["trinary"]
+  assert column["intervals"]["occupied/iou"]["lo"] is None
+  assert column["empty_predictions"]["occupied_mesh"] == 0
+  assert "bootstrap off" in (out / "summary.md").read_text()
 
 
 def test_evaluate_reads_the_named_operating_point(root, tmp_path):
@@ -125,6 +184,8 @@ def test_evaluate_errors(root, models, tmp_path):
   assert _run(evaluate, *common) == 2
   assert _run(evaluate, trinary, "--max_views=0", *common) == 2
   assert _run(evaluate, trinary, "--method=banana", *common) == 2
+  assert _run(evaluate, trinary, *common, "--uncertain_cells=2") == 2
+  assert _run(evaluate, trinary, *common, "--bootstrap=-1") == 2
   # Unreadable inputs: exit 1.
   assert _run(evaluate, f"--model={tmp_path / 'none.npz'}", *common) == 1
   assert _run(evaluate, trinary, "--method=gradient", *common) == 1

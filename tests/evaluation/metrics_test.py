@@ -82,6 +82,25 @@ class VolumetricTest(absltest.TestCase):
     out = metrics.region_metrics(np.zeros(5, int), np.zeros(5, bool),
                                  np.zeros(5, bool))
     self.assertTrue(math.isnan(out["uncertain/iou"]))
+    self.assertTrue(math.isnan(out["uncertain/precision"]))
+
+  def test_an_empty_prediction_counts_as_a_failure(self):
+    labels = np.array([1, 1, 2, 2, 0, 0])
+    none = np.zeros(6, bool)
+    out = metrics.view_metrics(labels, none, none)
+    for region in ("occupied", "uncertain"):
+      for key in ("iou", "precision", "recall", "f1"):
+        self.assertEqual(float(out[f"{region}/{key}"]), 0.0, (region, key))
+    # No grasp can be trusted: the miss risk is total; all is collision.
+    self.assertEqual(float(out["considered/gmr"]), 1.0)
+    self.assertEqual(float(out["considered/gcr"]), 1.0)
+    self.assertEqual(float(out["considered/ger"]), 0.0)
+    # It enters the mean instead of being dropped.
+    right = metrics.view_metrics(labels, labels == 1, labels == 2)
+    means = metrics.mean_metrics([{k: float(v) for k, v in r.items()}
+                                  for r in (out, right)])
+    self.assertEqual(means["uncertain/precision"], 0.5)
+    self.assertEqual(means["considered/gmr"], 0.5)
 
   def test_rejects_bad_labels_and_shapes(self):
     with pytest.raises(ValueError, match="labels"):
@@ -111,9 +130,31 @@ class ChamferTest(absltest.TestCase):
                                num_samples=20_000)
     np.testing.assert_allclose(moved, cd, rtol=1e-6)
 
-  def test_empty_prediction_is_nan(self):
+  def test_an_empty_side_is_a_failure_or_undefined(self):
     empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int))
-    self.assertTrue(math.isnan(metrics.chamfer_l1(empty, _sphere(0.5))))
+    # An empty prediction of a true surface fails at one object size ...
+    self.assertEqual(metrics.chamfer_l1(empty, _sphere(0.5)),
+                     metrics.EMPTY_CHAMFER)
+    # ... worse than a clearly wrong one; no true surface: undefined.
+    self.assertLess(metrics.chamfer_l1(_sphere(0.2, (0.3, 0, 0)),
+                                       _sphere(0.5), num_samples=5000),
+                    metrics.EMPTY_CHAMFER)
+    self.assertTrue(math.isnan(metrics.chamfer_l1(_sphere(0.5), empty)))
+    self.assertTrue(math.isnan(metrics.chamfer_l1(empty, empty)))
+
+  def test_region_cd_is_normalised_by_the_object(self):
+    # A spherical region (radius 0.1) shifted by d inside an object of
+    # size 2: a surface point at angle theta to the shift is d |cos theta|
+    # from the other sphere, d / 2 on average over the sphere, so CD-L1 is
+    # d / 2 / 2 object sizes (normalised by the region: d / 2 / 0.2).
+    region, object_vertices = _sphere(0.1), _sphere(1.0).vertices
+    self.assertEqual(metrics.chamfer_l1(region, region,
+                                        reference=object_vertices), 0.0)
+    for d in (0.02, 0.05, 0.1):
+      moved = metrics.chamfer_l1(_sphere(0.1, (d, 0, 0)), region,
+                                 num_samples=20_000,
+                                 reference=object_vertices)
+      np.testing.assert_allclose(moved, d / 4.0, rtol=0.1)
 
   def test_samples_are_uniform_on_the_surface(self):
     square = (np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]]),

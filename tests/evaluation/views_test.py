@@ -17,7 +17,7 @@ import jaxsc
 from jaxsc import completion
 from jaxsc.completion import methods
 from jaxsc.data import pipeline
-from jaxsc.evaluation import metrics, sweeps, views
+from jaxsc.evaluation import metrics, sweeps, uncertain_truth, views
 from jaxsc.meshing import marching
 from jaxsc.types import PointCloud
 from jaxsc.uncertainty import rules
@@ -141,7 +141,7 @@ def test_chamfer_scores_the_occupied_mesh(trinary, root):
   tau = float(np.quantile(probs[:, 1], 0.8))
   rows = views.evaluate_views(
     trinary, root, split="test", threshold=tau, resolution=RES,
-    chamfer_samples=4000, max_views=1, batch_size=1)
+    chamfer_samples=4000, uncertain_cells=24, max_views=1, batch_size=1)
   settings = trinary.settings(threshold=tau, resolution=RES)
   grids = trinary.region_grids(PointCloud(
     points=element["points"][None], mask=element["mask"][None]), settings)
@@ -152,6 +152,17 @@ def test_chamfer_scores_the_occupied_mesh(trinary, root):
   assert row["occupied/faces"] == len(mesh.faces) > 0
   assert row["occupied/chamfer_l1"] == pytest.approx(
     metrics.chamfer_l1(mesh, truth, num_samples=4000), rel=1e-3)
+  # The uncertain region's mesh against the true one, in object sizes.
+  _, uncertain = completion.region_meshes(
+    grids.occupied[0], grids.uncertain[0], grids.fields, settings,
+    padding=1.5)
+  region = uncertain_truth.UncertainTruth(root, 24).net_mesh(element)
+  assert element["status"] == "ok" and len(region.faces) > 0
+  assert row["uncertain/faces"] == len(uncertain.faces)
+  assert row["uncertain/chamfer_l1"] == pytest.approx(metrics.chamfer_l1(
+    uncertain, region, num_samples=4000, reference=truth.vertices),
+    rel=1e-3)
+  assert row["num_predicted_occupied"] > 0
   # A mesh that is the ground truth scores 0 through the same normaliser.
   assert metrics.chamfer_l1(truth, truth, num_samples=4000) == 0.0
 

@@ -1,0 +1,58 @@
+"""Bootstrap intervals: coverage of the mean, shrinking, determinism."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxsc.evaluation import bootstrap
+
+
+def _rows(n, seed=0):
+  rng = np.random.default_rng(seed)
+  return [{"a/iou": float(v), "a/cd": float(c)}
+          for v, c in zip(rng.uniform(0.2, 0.9, n), rng.gamma(2.0, 0.05, n),
+                          strict=True)]
+
+
+def test_intervals_hold_the_mean_and_are_seeded():
+  rows = _rows(60)
+  out = bootstrap.bootstrap_intervals(rows, samples=500, seed=3)
+  for key in ("a/iou", "a/cd"):
+    value = out[key]
+    mean = np.mean([r[key] for r in rows])
+    assert value.mean == pytest.approx(mean)
+    assert value.lo < value.mean < value.hi and value.views == 60
+    # About two standard errors either side.
+    se = np.std([r[key] for r in rows], ddof=1) / math.sqrt(60)
+    assert (value.hi - value.lo) == pytest.approx(2 * 1.96 * se, rel=0.25)
+  assert bootstrap.bootstrap_intervals(rows, 500, seed=3) == out
+  assert bootstrap.bootstrap_intervals(rows, 500, seed=4) != out
+
+
+def test_intervals_shrink_with_more_views():
+  widths = []
+  for n in (20, 80, 320):
+    value = bootstrap.bootstrap_intervals(_rows(n, seed=n), 400)["a/iou"]
+    widths.append(value.hi - value.lo)
+  # The standard error falls as 1 / sqrt(n): halves per fourfold views.
+  assert widths[0] > widths[1] > widths[2]
+  assert widths[2] / widths[0] == pytest.approx(0.25, rel=0.35)
+
+
+def test_undefined_values_and_no_resampling():
+  rows = [{"u/iou": math.nan, "o/iou": 0.5}, {"u/iou": 0.25, "o/iou": 1.0},
+          {"u/iou": 0.75, "o/iou": 0.0}, {"o/iou": 0.5}]
+  out = bootstrap.bootstrap_intervals(rows, samples=200)
+  assert out["u/iou"].views == 2 and out["u/iou"].mean == 0.5
+  assert out["o/iou"].views == 4
+  assert 0.25 <= out["u/iou"].lo <= 0.5 <= out["u/iou"].hi <= 0.75
+  off = bootstrap.bootstrap_intervals(rows, samples=0)
+  assert off["o/iou"].mean == 0.5 and math.isnan(off["o/iou"].lo)
+  none = bootstrap.bootstrap_intervals([{"x/iou": math.nan}] * 3, 50)
+  assert math.isnan(none["x/iou"].mean) and math.isnan(none["x/iou"].hi)
+  assert none["x/iou"].views == 0
+  with pytest.raises(ValueError, match="samples"):
+    bootstrap.bootstrap_intervals(rows, samples=-1)
+  with pytest.raises(ValueError, match="confidence"):
+    bootstrap.bootstrap_intervals(rows, confidence=1.0)
