@@ -4,6 +4,11 @@
 occupied and uncertain regions, meshes included, compiled functions warm.
 `complete_views_per_s_b16`: 16 views through `complete_many` at batch 16.
 `complete_first_call_s`: the first view of a fresh model (compilation).
+`complete_views_per_s_b{1,4,16}_{host,device}`: 16 views through
+`complete_many` at batch 1, 4 and 16, multiresolution refined level by
+level on the host or as one device program (`Settings.device_multires`),
+compiled functions warm; `host_syncs_per_batch_b*_*`: how often one batch
+waited on the device (`timings["host_syncs"]`).
 A new `jaxsc complete` process, cold and with a warm compilation cache, is
 `bm_process.py`'s.
 
@@ -11,11 +16,17 @@ The model is chosen as in `bm_meshing.bench_model`: `$JAXSC_BENCH_MODEL`
 (a file or "paper"), else the committed trinary one, else the paper's
 architecture (grid 32, 3 classes) with random weights: speed does not
 depend on the weights, though the refined surface area does a little.
+
+`JAXSC_BENCH_QUICK=1` is a smoke test (a tiny random model, 64^3, 4 views
+at batch 1 and 4, full device buffers): it checks that the records come
+out, its figures mean nothing.
 """
 
+import dataclasses
 import os
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -30,6 +41,8 @@ from jaxsc.data import augment  # noqa: E402
 
 RESOLUTION = 128
 BATCH = 16
+BATCHES = (1, 4, 16)
+QUICK_ENV = "JAXSC_BENCH_QUICK"
 
 
 def _views(count: int) -> list[dict]:
@@ -43,7 +56,66 @@ def _views(count: int) -> list[dict]:
   return items
 
 
+def _refining_on(model, device: bool, capacity: float | None) -> None:
+  """Makes `model`'s settings refine on the device or on the host (with
+  `capacity`, if given): `Model.settings` takes no such option,
+  `Settings.device_multires` does."""
+  settings = type(model).settings
+
+  def patched(**options):
+    out = dataclasses.replace(settings(model, **options),
+                              device_multires=device)
+    if capacity is not None:
+      out = dataclasses.replace(out, multires_capacity=capacity)
+    return out
+
+  model.settings = patched
+
+
+def throughput(model, items: list[dict], resolution: int, batches,
+               config: dict, capacity: float | None = None) -> list[dict]:
+  """Views per second and host syncs per batch, host vs device refinement
+  (module docstring); the paths taken in turns for each batch size."""
+  records = []
+  for batch in batches:
+    for path in ("host", "device"):
+      _refining_on(model, path == "device", capacity)
+      options = dict(batch_size=batch, resolution=resolution)
+      model.complete_many(items, **options)  # compiles this batch size
+      start = time.perf_counter()
+      results = model.complete_many(items, **options)
+      seconds = time.perf_counter() - start
+      syncs = results[0].timings["host_syncs"]
+      fallbacks = sum(r.timings.get("multires_fallbacks", 0)
+                      for r in results[::batch])
+      cfg = dict(config, batch_size=batch, views=len(items), path=path,
+                 resolution=resolution, multires_fallbacks=fallbacks)
+      records += [
+        common.record(f"complete_views_per_s_b{batch}_{path}",
+                      len(items) / seconds, "views/s", False, cfg),
+        common.record(f"host_syncs_per_batch_b{batch}_{path}", syncs,
+                      "syncs", True, cfg)]
+  del model.settings
+  return records
+
+
+def _quick() -> list[dict]:
+  """The smoke test of `JAXSC_BENCH_QUICK=1`."""
+  from jaxsc import completion
+
+  with tempfile.TemporaryDirectory() as folder:
+    path = completion_helpers.write_random_model(
+      os.path.join(folder, "tiny.npz"), completion_helpers.tiny_config(3),
+      metadata={"num_points": 256})
+    model = completion.load_model(path)
+    # Full buffers: a random model's noisy field overflows the default's.
+    return throughput(model, _views(4), 64, (1, 4),
+                      {"model": "tiny random", "quick": True}, 1.0)
+
+
 def run() -> list[dict]:
+  if os.environ.get(QUICK_ENV, "") not in ("", "0"):
+    return _quick()
   with tempfile.TemporaryDirectory() as folder:
     model, weights = bm_meshing.bench_model(folder)
     items = _views(BATCH)
@@ -59,7 +131,8 @@ def run() -> list[dict]:
       lambda: model.complete_many(items, batch_size=BATCH,
                                   resolution=RESOLUTION),
       warmup=1, iters=1)
-  return [
+    paths = throughput(model, items, RESOLUTION, BATCHES, config)
+  return paths + [
     common.record("complete_view_s", single, "s", True, config),
     common.record("complete_views_per_s_b16", BATCH / batched, "views/s",
                   False, dict(config, batch_size=BATCH)),

@@ -11,9 +11,11 @@ one path.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxsc.completion import methods
@@ -24,7 +26,13 @@ from jaxsc.completion.settings import (
   Settings,
   base_resolution,
 )
-from jaxsc.meshing import components, grid, marching, multiresolution
+from jaxsc.meshing import (
+  components,
+  grid,
+  marching,
+  multires_device,
+  multiresolution,
+)
 from jaxsc.types import PointCloud
 
 
@@ -80,8 +88,10 @@ def encode_views(params, fields: methods.RegionFields, cloud: PointCloud,
   jax.block_until_ready(state)
   timings["encode"] = time.perf_counter() - clock
   clock = time.perf_counter()
-  reference = _reference(params, fields, state, batch_size, padding)
+  syncs = _Syncs(1)
+  reference = _reference(params, fields, state, batch_size, padding, syncs)
   timings["reference"] = time.perf_counter() - clock
+  timings["host_syncs"] = syncs.count
   return EncodedViews(fields, state, reference, timings)
 
 
@@ -93,25 +103,31 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
     params: the model's params.
     fields: the method's fields.
     cloud: `(b, n, 3)` net-frame points with their `(b, n)` mask.
-    settings: resolution, multiresolution or dense, seed.
+    settings: resolution, multiresolution or dense, host or device
+      refinement (`Settings.device_multires`), seed.
     padding: the model's padding.
 
   Returns:
-    The `RegionGrids` of the `b` clouds.
+    The `RegionGrids` of the `b` clouds; their timings count the batch's
+    waits on the device (`host_syncs`).
   """
   encoded = encode_views(params, fields, cloud, settings, padding)
   state, reference = encoded.state, encoded.reference
   batch_size = int(cloud.points.shape[0])
   timings = dict(encoded.timings)
+  syncs = _Syncs(timings["host_syncs"])
   clock = time.perf_counter()
+  if settings.multires and settings.device_multires:
+    return _device_grids(params, encoded, settings, padding, syncs)
   if not settings.multires:
     # Dense grids want both fields at every point: one network pass, on
     # lattice slabs (features sampled once per axis).
     occupied, uncertain = grid.evaluate_grid(
-      lambda lat: fields.both(params, state, lat, reference),
+      syncs.counted(lambda lat: fields.both(params, state, lat, reference)),
       resolution=settings.resolution, padding=padding,
       chunk_size=CHUNK_SIZE, batch_size=batch_size, lattice=True)
     timings["grids"] = time.perf_counter() - clock
+    timings["host_syncs"] = syncs.count
     return RegionGrids(fields=fields, state=state, reference=reference,
                        timings=timings, occupied=occupied.astype(np.float32),
                        uncertain=uncertain.astype(np.float32))
@@ -121,32 +137,117 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
                                          padding)
   base = fields.both(params, state, lattice, reference)
   base = [np.asarray(v).reshape(batch_size, *lattice.shape) for v in base]
+  syncs.count += 1
   timings["base_grid"] = time.perf_counter() - clock
-
-  def refine(fn, level, base_values, margin=0.0):
-    return multiresolution.evaluate_multires(
-      fn, level, resolution=settings.resolution, base_resolution=base_res,
-      padding=padding, chunk_size=CHUNK_SIZE, batch_size=batch_size,
-      margin=margin, base_values=base_values).values
-
   clock = time.perf_counter()
-  occupied = refine(lambda p: fields.occupied(params, state, p),
-                    fields.occupied_level, base[0], margin=OCCUPIED_MARGIN)
+  occupied = _host_refine(
+    syncs.counted(lambda p: fields.occupied(params, state, p)),
+    fields.occupied_level, base[0], settings, padding, OCCUPIED_MARGIN)
   timings["occupied_grid"] = time.perf_counter() - clock
   clock = time.perf_counter()
-  uncertain = refine(lambda p: fields.uncertain(params, state, p, reference),
-                     fields.uncertain_level, base[1])
+  uncertain = _host_refine(
+    syncs.counted(lambda p: fields.uncertain(params, state, p, reference)),
+    fields.uncertain_level, base[1], settings, padding, 0.0)
   timings["uncertain_grid"] = time.perf_counter() - clock
+  timings["host_syncs"] = syncs.count
   return RegionGrids(fields=fields, state=state, reference=reference,
                      timings=timings, occupied=occupied, uncertain=uncertain)
 
 
-def _reference(params, fields, state, batch_size: int, padding: float):
+class _Syncs:
+  """Counts a batch's host syncs: each chunk a host-side evaluation hands
+  `fn` is copied back (one `device_get`), as is each program's result."""
+
+  def __init__(self, count: int = 0):
+    self.count = count
+
+  def counted(self, fn):
+    def call(points):
+      self.count += 1
+      return fn(points)
+
+    return call
+
+
+def _host_refine(fn, level: float, base_values, settings: Settings,
+                 padding: float, margin: float) -> np.ndarray:
+  """`(b, r, r, r)` host-side multiresolution values of one field."""
+  return multiresolution.evaluate_multires(
+    fn, level, resolution=settings.resolution,
+    base_resolution=base_resolution(settings.resolution, True),
+    padding=padding, chunk_size=CHUNK_SIZE,
+    batch_size=int(base_values.shape[0]), margin=margin,
+    base_values=base_values).values
+
+
+@functools.lru_cache(maxsize=16)
+def _device_program(fields: methods.RegionFields, plan):
+  """Both fields' refinement as one jitted program of `(params, state,
+  reference, base)`, compiled once per batch shape."""
+
+  def program(params, state, reference, base):
+    b, n = reference.shape[0], plan.base_size
+    base = [jnp.reshape(v, (b, n, n, n)) for v in base]
+    occupied = multires_device.refine(
+      lambda p: fields.occupied(params, state, p), fields.occupied_level,
+      base[0], plan=plan, margin=OCCUPIED_MARGIN)
+    uncertain = multires_device.refine(
+      lambda p: fields.uncertain(params, state, p, reference),
+      fields.uncertain_level, base[1], plan=plan)
+    return {"base": base, "occupied": occupied[0],
+            "uncertain": uncertain[0],
+            "counts": (occupied[2], uncertain[2])}
+
+  return jax.jit(program)
+
+
+def _device_grids(params, encoded: EncodedViews, settings: Settings,
+                  padding: float, syncs: _Syncs) -> RegionGrids:
+  """`region_grids`' multiresolution fields as one device program; a
+  field whose refinement overflowed its buffers is refined again on the
+  host (`timings["multires_fallbacks"]` counts them)."""
+  fields, state, reference = encoded.fields, encoded.state, encoded.reference
+  timings = dict(encoded.timings)
+  clock = time.perf_counter()
+  plan = multires_device.make_plan(
+    settings.resolution, base_resolution(settings.resolution, True),
+    padding, chunk_size=CHUNK_SIZE, capacity=settings.multires_capacity)
+  # The base lattice through the host path's own program (the same values
+  # bit for bit), handed on without waiting for it.
+  lattice = multiresolution.base_lattice(
+    plan.resolution, plan.base_resolution, padding)
+  base = fields.both(params, state, lattice, reference)
+  out = jax.device_get(_device_program(fields, plan)(
+    params, state, jnp.asarray(reference), base))
+  syncs.count += 1
+  grids, fallbacks = [], 0
+  for name, counts, base, fn, level, margin in (
+      ("occupied", out["counts"][0], out["base"][0],
+       lambda p: fields.occupied(params, state, p), fields.occupied_level,
+       OCCUPIED_MARGIN),
+      ("uncertain", out["counts"][1], out["base"][1],
+       lambda p: fields.uncertain(params, state, p, reference),
+       fields.uncertain_level, 0.0)):
+    if multires_device.overflowed(counts, plan):
+      fallbacks += 1
+      grids.append(_host_refine(syncs.counted(fn), level, base, settings,
+                                padding, margin))
+    else:
+      grids.append(out[name])
+  timings["grids"] = time.perf_counter() - clock
+  timings["multires_fallbacks"] = fallbacks
+  timings["host_syncs"] = syncs.count
+  return RegionGrids(fields=fields, state=state, reference=reference,
+                     timings=timings, occupied=grids[0], uncertain=grids[1])
+
+
+def _reference(params, fields, state, batch_size: int, padding: float,
+               syncs: _Syncs):
   """`(b, 1)` per-view mean of the rule's statistic on a dense grid."""
   if fields.statistic is None:
     return np.zeros((batch_size, 1), np.float32)
   values = grid.evaluate_grid(
-    lambda lat: fields.statistic(params, state, lat),
+    syncs.counted(lambda lat: fields.statistic(params, state, lat)),
     resolution=REFERENCE_RESOLUTION, padding=padding,
     chunk_size=CHUNK_SIZE, batch_size=batch_size, lattice=True)
   return values.reshape(batch_size, -1).mean(axis=1, keepdims=True)

@@ -28,6 +28,13 @@ REFERENCE_RESOLUTION = 32
 # multiresolution grids equal its dense ones on test views, for 0.4 % more
 # points (the uncertain fields are masked, flat outside: no margin).
 OCCUPIED_MARGIN = 1.0
+# Host-side refinement stays the default until bm_complete.py's
+# complete_views_per_s_*_device records, run on an idle machine, show the
+# device program at least as fast (a loaded 2-core CPU could not tell).
+DEVICE_MULTIRES = False
+# A quarter of each level's points: four times the widest refinement
+# measured (multires_device's docstring).
+MULTIRES_CAPACITY = 0.25
 # The official uncertain-mesh filter drops components under 1000 faces at
 # 128^3; face counts scale with the square of the resolution.
 MIN_FACES_AT_128 = 1000
@@ -50,6 +57,12 @@ class Settings:
     seed: seeds resampling, RANSAC and the stochastic passes.
     operating_point: where the thresholds came from: "safe", "iou" or
       "custom" (given explicitly).
+    device_multires: refine both fields in one device program
+      (`meshing.multires_device`) instead of level by level on the host;
+      the same grids either way.
+    multires_capacity: the device program's buffers, a fraction of each
+      level's worst case (`multires_device.make_plan`); a batch that
+      overflows them is refined on the host.
   """
 
   method: str
@@ -61,6 +74,8 @@ class Settings:
   cleanup: preprocess.Cleanup = preprocess.Cleanup()
   seed: int = 0
   operating_point: str = "iou"
+  device_multires: bool = DEVICE_MULTIRES
+  multires_capacity: float = MULTIRES_CAPACITY
 
   def min_uncertain_faces(self) -> int:
     """Components of a filtered uncertain mesh smaller than this drop."""

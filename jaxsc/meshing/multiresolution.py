@@ -47,7 +47,7 @@ class MultiresGrid:
     return int(self.evaluated.sum())
 
 
-def _lattice(resolution: int, stride: int) -> np.ndarray:
+def lattice_indices(resolution: int, stride: int) -> np.ndarray:
   """Fine-grid indices of one level: every `stride`-th, plus the last."""
   return np.unique(np.r_[np.arange(0, resolution, stride), resolution - 1])
 
@@ -70,11 +70,27 @@ def _near_level(values: np.ndarray, level: float, margin: float
   return (high >= level - margin) & (low < level + margin)
 
 
-def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
-  """Linear interpolation of a lattice axis at finer lattice positions."""
+def axis_weights(coarse, fine) -> tuple[np.ndarray, np.ndarray]:
+  """`(left, weight)`: each fine position's coarse interval and its
+  float64 linear weight towards the interval's right end."""
   left = np.clip(np.searchsorted(coarse, fine, "right") - 1, 0,
                  len(coarse) - 2)
   weight = (fine - coarse[left]) / (coarse[left + 1] - coarse[left])
+  return left, weight
+
+
+def cell_pair(coarse, fine) -> tuple[np.ndarray, np.ndarray]:
+  """`(c0, c1)`: the one or two coarse cells each fine position lies in."""
+  c0 = np.clip(np.searchsorted(coarse, fine, "right") - 1, 0,
+               len(coarse) - 2)
+  # A point on a coarse lattice plane belongs to the cells on both sides.
+  c1 = np.where((fine == coarse[c0]) & (c0 > 0), c0 - 1, c0)
+  return c0, c1
+
+
+def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
+  """Linear interpolation of a lattice axis at finer lattice positions."""
+  left, weight = axis_weights(coarse, fine)
   shape = [1] * values.ndim
   shape[axis] = len(fine)
   weight = weight.reshape(shape).astype(values.dtype)
@@ -100,10 +116,7 @@ def _embed(mask, coarse, fine) -> np.ndarray:
 
 def _covered(opened, coarse, fine) -> np.ndarray:
   """Fine-lattice points inside (or on) an opened coarse cell."""
-  # A point on a coarse lattice plane belongs to the cells on both sides.
-  c0 = np.clip(np.searchsorted(coarse, fine, "right") - 1, 0,
-               len(coarse) - 2)
-  c1 = np.where((fine == coarse[c0]) & (c0 > 0), c0 - 1, c0)
+  c0, c1 = cell_pair(coarse, fine)
   # "Any of the 2 x 2 x 2 candidate cells" factors into one OR per axis.
   for axis in (1, 2, 3):
     opened = np.take(opened, c0, axis=axis) | np.take(opened, c1, axis=axis)
@@ -139,7 +152,7 @@ def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
     [out[row, :count] for row, count in enumerate(counts)])
 
 
-def _check_levels(resolution: int, base_resolution: int) -> int:
+def check_levels(resolution: int, base_resolution: int) -> int:
   """Validates the resolutions; returns the stride of the base level."""
   for name, value in (("resolution", resolution),
                       ("base_resolution", base_resolution)):
@@ -162,9 +175,9 @@ def base_lattice(resolution: int = 128, base_resolution: int = 32,
   and uncertain fields) can evaluate them in one pass, on the lattice or on
   `base_points`, and hand them to `evaluate_multires` as `base_values`.
   """
-  stride = _check_levels(resolution, base_resolution)
+  stride = check_levels(resolution, base_resolution)
   axis = VoxelGrid(resolution, padding).index_to_points(
-    _lattice(resolution, stride)).astype(np.float32)
+    lattice_indices(resolution, stride)).astype(np.float32)
   return Lattice(x=axis, y=axis, z=axis)
 
 
@@ -206,7 +219,7 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
   Returns:
     A `MultiresGrid` on the `VoxelGrid(resolution, padding)` centres.
   """
-  stride = _check_levels(resolution, base_resolution)
+  stride = check_levels(resolution, base_resolution)
   chunks.check_chunk_size(chunk_size)
   if not isinstance(dilation, int | np.integer) or dilation < 0:
     raise ValueError(f"dilation must be a non-negative integer, got "
@@ -219,7 +232,7 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
                      f"{batch_size!r}")
   grid = VoxelGrid(resolution, padding)
   b = 1 if batch_size is None else batch_size
-  lattice = _lattice(resolution, stride)
+  lattice = lattice_indices(resolution, stride)
   shape = (b,) + (len(lattice),) * 3
   evaluated = np.ones(shape, bool)
   if base_values is None:
@@ -238,7 +251,7 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
       opened = scipy.ndimage.binary_dilation(
         opened, np.ones((1, 3, 3, 3), bool), iterations=dilation)
     stride //= 2
-    fine = _lattice(resolution, stride)
+    fine = lattice_indices(resolution, stride)
     values = _upsample(values, lattice, fine)
     evaluated = _embed(evaluated, lattice, fine)
     todo = _covered(opened, lattice, fine) & ~evaluated
