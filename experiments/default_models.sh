@@ -62,9 +62,12 @@ case "${1:-}" in
     # extracts them (Chamfer-L1). The stress objects are never trained on:
     # all their views count, and the novel-view train split spreads over
     # every one of them.
+    # --uncertain_cells=0: the tables have no uncertain-region Chamfer
+    # (rebuilding each object's true region costs ~20 s on this CPU).
     common=(--model="$RUNS/trinary/model_best.npz"
             --model="$RUNS/binary/model_best.npz"
             --method=trinary --method=gradient --max_views="${VIEWS:-240}"
+            --uncertain_cells=0
             --quiet)
     (XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --operating_point=iou \
        --dataset="$DATA/vessels" --protocol=instance --split=test \

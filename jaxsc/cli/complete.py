@@ -181,6 +181,14 @@ _AVOID = _define("enum", "avoid", "uncertain",
                  "the points and (z-up frames) the table: the uncertain "
                  "region, or none (each grasp still says if it enters it)",
                  enum_values=["uncertain", "none"])
+_CARVE = _define("bool", "carve", False,
+                 "leave the space the camera saw as free out of the "
+                 "uncertain region (the committed models put none there; "
+                 "for other models)")
+_VIEW = _define("bool", "view", False,
+                "then serve the first completed result in the browser, "
+                "as `jaxsc view` does (127.0.0.1, port 8080 or the next "
+                "free one; needs jaxsc[view]); Ctrl-C stops")
 _WATCH = _define("string", "watch", None,
                  "complete every capture in this folder and each one that "
                  "arrives later, until Ctrl-C or SIGTERM (instead of "
@@ -392,7 +400,7 @@ def _settings_kwargs(cleanup) -> dict:
               uncertain_threshold=_UNCERTAIN.value,
               resolution=_RESOLUTION.value, multires=_MULTIRES.value,
               frame=_FRAME.value, cleanup=cleanup, seed=_SEED.value,
-              operating_point=_POINT.value)
+              operating_point=_POINT.value, carve=_CARVE.value)
 
 
 def _load_model(log):
@@ -458,6 +466,9 @@ def complete_files(args: list[str]) -> int:
       "give INPUTs or --watch, not both" if args else "no such folder"))
   if not args and not watching:
     raise app.UsageError("give at least one INPUT (file or directory)")
+  if watching and _VIEW.value:
+    raise app.UsageError("--view shows one finished result; with --watch, "
+                         "run `jaxsc view OUT/<name>` beside it")
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
@@ -495,12 +506,31 @@ def complete_files(args: list[str]) -> int:
     with atomic.exclusive(_OUTPUT.value):
       if watching:
         return _watch_locked(model, kwargs, log)
-      return _complete_locked(model, paths, kwargs, log)
+      status = _complete_locked(model, paths, kwargs, log)
   except atomic.FolderBusy as err:
     log.error(f"{_OUTPUT.value}: another `jaxsc complete` run is writing "
               f"this folder ({err}); wait for it to end or use another "
               f"--output")
     return 1
+  return _view(output_names(paths), status) if _VIEW.value else status
+
+
+def _view(names: list[str], status: int) -> int:
+  """--view: serves the first complete result folder until Ctrl-C; the
+  run's status if that ends cleanly."""
+  from jaxsc.cli import view
+  from jaxsc.completion import result as result_lib
+
+  out = pathlib.Path(_OUTPUT.value)
+  done = [name for name in names if result_lib.is_complete(
+    out / name, _formats(), _PREVIEW.value, _GRASPS.value > 0)]
+  if not done:
+    _stderr("error: --view: no input completed; nothing to show")
+    return 1
+  if len(done) > 1 and not COMMAND.quiet.value:
+    print(f"showing {done[0]}; the others: jaxsc view {out}/<name>")
+  served = view.serve(out / done[0], quiet=COMMAND.quiet.value)
+  return served or status
 
 
 def _complete_locked(model, paths, kwargs, log) -> int:

@@ -63,13 +63,20 @@ def main(argv: list[str]) -> int:
   if len(argv) != 2:
     raise app.UsageError("give one result folder" if len(argv) < 2 else
                          f"give one result folder, not {len(argv) - 1}")
+  return serve(pathlib.Path(argv[1]), _HOST.value, _PORT.value,
+               COMMAND.quiet.value)
+
+
+def serve(folder: pathlib.Path, host: str = "127.0.0.1", port: int = 8080,
+          quiet: bool = False) -> int:
+  """Serves one result folder until Ctrl-C (`jaxsc view`, `jaxsc complete
+  --view`); returns the exit status (module docstring)."""
   from jaxsc.completion import grasps as grasps_lib
   from jaxsc.completion import viewer
   from jaxsc.completion.result import CompletionResult
   from jaxsc.io.errors import InputError
 
-  say = (lambda *a: None) if COMMAND.quiet.value else print
-  folder = pathlib.Path(argv[1])
+  say = (lambda *a: None) if quiet else print
   if not folder.is_dir():
     print(f"error: {folder}: no such folder", file=sys.stderr)
     return 1
@@ -85,19 +92,17 @@ def main(argv: list[str]) -> int:
       grasps = grasps_lib.read_grasps(folder / grasps_lib.GRASPS_FILE)
     except InputError as err:  # the rest of the folder is still worth seeing
       print(f"warning: {err}; showing no grasps", file=sys.stderr)
-  host = _HOST.value
   if not is_loopback(host):
     print(f"warning: --host {host}: anyone who can reach this machine on "
           f"that network can see the scene", file=sys.stderr)
   server = None
   try:
-    server = viewer.start_server(host, _PORT.value,
-                                 label=f"jaxsc {result.name}")
+    server = viewer.start_server(host, port, label=f"jaxsc {result.name}")
     viewer.show(server, result, grasps)
-    port = server.get_port()
-    if _PORT.value and port != _PORT.value:
-      say(f"port {_PORT.value} is taken; using {port}")
-    print(f"{url(host, port)}  {folder} (Ctrl-C stops)", flush=True)
+    bound = server.get_port()
+    if port and bound != port:
+      say(f"port {port} is taken; using {bound}")
+    print(f"{url(host, bound)}  {folder} (Ctrl-C stops)", flush=True)
     while True:
       time.sleep(3600)
   except OSError as err:  # e.g. an address this machine does not have
@@ -109,6 +114,7 @@ def main(argv: list[str]) -> int:
   finally:
     if server is not None:
       viewer.stop_server(server)
+
 
 def run(argv: list[str]) -> None:
   """Entry point used by `jaxsc.cli.main`."""

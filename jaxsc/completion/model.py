@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from jaxsc.completion import grids, methods, preprocess, sidecar
+from jaxsc.completion import carving, grids, methods, preprocess, sidecar
 from jaxsc.completion import settings as settings_lib
 from jaxsc.completion.prepare import PreparedView, prepare_view, to_capture
 from jaxsc.completion.result import CompletionResult, grid_bounds, voxel_centres
@@ -201,8 +201,13 @@ class Model:
                frame: str = "input",
                cleanup: preprocess.Cleanup | None = None,
                seed: int = 0,
-               operating_point: str | None = None) -> Settings:
+               operating_point: str | None = None,
+               carve: bool = False) -> Settings:
     """Resolves defaults (the model's tuned thresholds) and validates.
+
+    `carve` leaves the space the camera saw as free out of the uncertain
+    region (`completion.carving`; off by default: the committed models
+    predict no uncertainty there, docs/carving_ablation.md).
 
     The thresholds come from the model's named operating point
     (`operating_point`: "safe", the pair tuned to cover hidden handles, is
@@ -237,7 +242,7 @@ class Model:
                        f"{frame!r}")
     return Settings(method, tau, tau_u, int(resolution), bool(multires),
                     frame, cleanup or preprocess.Cleanup(), int(seed),
-                    point)
+                    point, carve=bool(carve))
 
   def operating_points(self) -> dict[str, tuple[float, float]]:
     """The model's named `(tau, tau_u)` pairs ("iou", and "safe" where
@@ -413,6 +418,11 @@ class Model:
               timings: dict) -> CompletionResult:
     """Labels, meshes and points of one view, in its output frame."""
     clock = time.perf_counter()
+    if settings.carve:
+      uncertain, _ = carving.carve_field(
+        uncertain, fields.uncertain_level, view.cloud, view.mask,
+        view.center, view.scale, self.padding)
+      timings = dict(timings, carving=time.perf_counter() - clock)
     is_occupied = occupied >= fields.occupied_level
     labels = np.where(is_occupied, 1, np.where(
       uncertain >= fields.uncertain_level, 2, 0)).astype(np.uint8)

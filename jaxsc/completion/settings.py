@@ -63,6 +63,9 @@ class Settings:
     multires_capacity: the device program's buffers, a fraction of each
       level's worst case (`multires_device.make_plan`); a batch that
       overflows them is refined on the host.
+    carve: leave the space the camera saw as free out of the uncertain
+      region (`completion.carving`); off by default: it changes nothing
+      for the committed models (docs/carving_ablation.md).
   """
 
   method: str
@@ -76,6 +79,7 @@ class Settings:
   operating_point: str = "iou"
   device_multires: bool = DEVICE_MULTIRES
   multires_capacity: float = MULTIRES_CAPACITY
+  carve: bool = False
 
   def min_uncertain_faces(self) -> int:
     """Components of a filtered uncertain mesh smaller than this drop."""

@@ -46,6 +46,8 @@ class PointOutputs:
     gradient_of: "logit" or "prob" (gradient method), else None.
     handle: `(v, m)` bool, queries in the true handle part, or None.
     hidden: `(v,)` bool, views whose handle is hidden from the camera.
+    carved: `(v, m)` bool, queries the camera saw as free
+      (`completion.carving`), never uncertain; or None (no carving).
   """
 
   method: str
@@ -57,6 +59,7 @@ class PointOutputs:
   gradient_of: str | None = None
   handle: np.ndarray | None = None
   hidden: np.ndarray | None = None
+  carved: np.ndarray | None = None
 
   def views(self, keep: np.ndarray) -> PointOutputs:
     """The outputs of the views `keep` (`(v,)` bool) only."""
@@ -65,16 +68,18 @@ class PointOutputs:
       second=self.second[keep], reference=self.reference[keep],
       counts=self.counts[keep],
       handle=None if self.handle is None else self.handle[keep],
-      hidden=None if self.hidden is None else self.hidden[keep])
+      hidden=None if self.hidden is None else self.hidden[keep],
+      carved=None if self.carved is None else self.carved[keep])
 
   def scores(self) -> np.ndarray:
     """`(v, m)` the probability the occupancy threshold compares with."""
     return methods.get(self.method).scores(self.first, self.second)
 
   def uncertain(self, tau: float, tau_u: float) -> np.ndarray:
-    """`(v, m)` the rule's uncertain region at `(tau, tau_u)`."""
-    return methods.get(self.method).uncertain_mask(
+    """`(v, m)` the rule's uncertain region at `(tau, tau_u)`, carved."""
+    region = methods.get(self.method).uncertain_mask(
       self.first, self.second, tau, tau_u, self.reference)
+    return region if self.carved is None else region & ~self.carved
 
 
 def collect_outputs(model: completion.Model, root: str, *,
@@ -84,6 +89,7 @@ def collect_outputs(model: completion.Model, root: str, *,
                     max_views: int | None = None,
                     max_queries: int | None = None, batch_size: int = 4,
                     augment: bool = True, seed: int = 0,
+                    carve: bool | None = None,
                     progress: Callable[[int], None] | None = None
                     ) -> PointOutputs:
   """Runs the network once over a split's views for a threshold sweep.
@@ -101,12 +107,15 @@ def collect_outputs(model: completion.Model, root: str, *,
     batch_size: views per compiled call.
     augment: Algorithm 1's noise on the inputs.
     seed: seeds the inputs and the sampling.
+    carve: leave the seen-free queries out of the uncertain region, as
+      `jaxsc complete --carve` does; default the settings' (off).
     progress: called with the number of views done after each batch.
 
   Returns:
     The `PointOutputs`.
   """
   settings = model.settings(method=method, seed=seed)
+  carve = settings.carve if carve is None else carve
   method = settings.method
   if gradient_of is None:
     gradient_of = model.gradient_of
@@ -130,10 +139,12 @@ def collect_outputs(model: completion.Model, root: str, *,
     first, second = description.point_inputs(outputs)
     for i, element in enumerate(batch.elements):
       count = int(batch.counts[i])
+      free = (views.carved_queries(element, batch.queries[i, :count])
+              if carve else np.zeros(count, bool))
       collected.append((element["labels"], first[i, :count],
                         second[i, :count], encoded.reference[i],
                         element["handle"][:count],
-                        views.handle_view(element) == "hidden"))
+                        views.handle_view(element) == "hidden", free))
     if progress is not None:
       progress(len(batch.elements))
   width = max(len(v[0]) for v in collected)
@@ -148,7 +159,8 @@ def collect_outputs(model: completion.Model, root: str, *,
     np.stack([np.asarray(v[3], np.float32) for v in collected]),
     np.array([len(v[0]) for v in collected]),
     gradient_of if len(description.variants) > 1 else None,
-    stack(4, False, bool), np.array([v[5] for v in collected]))
+    stack(4, False, bool), np.array([v[5] for v in collected]),
+    stack(6, False, bool) if carve else None)
 
 
 def sweep_outputs(outputs: PointOutputs, taus: Sequence[float] | None = None,

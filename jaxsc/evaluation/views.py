@@ -49,7 +49,7 @@ import numpy as np
 import trimesh
 
 from jaxsc import completion
-from jaxsc.completion import methods
+from jaxsc.completion import carving, methods
 from jaxsc.completion import settings as settings_lib
 from jaxsc.data import augment as augment_lib
 from jaxsc.data import dataset as dataset_lib
@@ -236,7 +236,7 @@ def evaluate_views(model: completion.Model, root: str, *,
                    uncertain_threshold: float | None = None,
                    resolution: int = 128, multires: bool = True,
                    chamfer: bool = True, chamfer_samples: int = 100_000,
-                   uncertain_cells: int = 64,
+                   uncertain_cells: int = 64, carve: bool = False,
                    max_views: int | None = None, batch_size: int = 4,
                    augment: bool = True, seed: int = 0,
                    progress: Callable[[int], None] | None = None
@@ -258,6 +258,9 @@ def evaluate_views(model: completion.Model, root: str, *,
     chamfer_samples: surface samples per mesh.
     uncertain_cells: grid nodes per object size of the true uncertain
       region's mesh; 0 skips the uncertain CD (NaN).
+    carve: leave the space the camera saw as free out of the uncertain
+      region, points and mesh (`completion.carving`, `jaxsc complete
+      --carve`).
     max_views: at most this many views, evenly spread (`select_views`).
     batch_size: views per compiled call.
     augment: Algorithm 1's noise on the inputs.
@@ -277,7 +280,8 @@ def evaluate_views(model: completion.Model, root: str, *,
   settings = model.settings(method=method, threshold=threshold,
                             uncertain_threshold=uncertain_threshold,
                             resolution=resolution, multires=multires,
-                            seed=seed)
+                            seed=seed,
+                            carve=carve)
   truth = GroundTruth(root) if chamfer else None
   region_truth = (uncertain_truth.UncertainTruth(root, uncertain_cells)
                   if chamfer and uncertain_cells else None)
@@ -301,9 +305,12 @@ def evaluate_views(model: completion.Model, root: str, *,
       clock = time.perf_counter()
       count = int(batch.counts[i])
       params = dataset.object(int(element["object"])).meta.get("params")
+      uncertain = regions.uncertain[i, :count]
+      if settings.carve:
+        uncertain = uncertain & ~carved_queries(element,
+                                                batch.queries[i, :count])
       row = _point_row(model, settings, element,
-                       regions.occupied[i, :count],
-                       regions.uncertain[i, :count], params or {})
+                       regions.occupied[i, :count], uncertain, params or {})
       row.update(_mesh_row(model, settings, grids, i, element,
                            (truth, region_truth), chamfer_samples))
       row["seconds"] = seconds + time.perf_counter() - clock
@@ -384,8 +391,14 @@ def _mesh_row(model, settings, grids, i, element, truths, samples) -> dict:
             "uncertain/chamfer_l1": math.nan, "occupied/faces": math.nan,
             "uncertain/faces": math.nan}
   truth, region_truth = truths
+  field = grids.uncertain[i]
+  if settings.carve:
+    field, _ = carving.carve_field(
+      field, grids.fields.uncertain_level, element["points"],
+      element["mask"], element["center"], float(element["scale"]),
+      model.padding)
   occupied, uncertain = completion.region_meshes(
-    grids.occupied[i], grids.uncertain[i], grids.fields, settings,
+    grids.occupied[i], field, grids.fields, settings,
     padding=model.padding)
   solid = truth.net_mesh(element)
   region_cd = math.nan
@@ -398,3 +411,16 @@ def _mesh_row(model, settings, grids, i, element, truths, samples) -> dict:
           "uncertain/chamfer_l1": region_cd,
           "occupied/faces": len(occupied.faces),
           "uncertain/faces": len(uncertain.faces)}
+
+
+def carved_queries(element: Mapping, queries: np.ndarray) -> np.ndarray:
+  """`(q,)` bool: a view's net-frame queries the camera saw as free.
+
+  Args:
+    element: an `evaluation_dataset` element (its net-frame `points` and
+      `mask`, and the net frame's `center` and `scale`).
+    queries: `(q, 3)` net-frame points.
+  """
+  return carving.seen_free(element["points"], element["mask"],
+                           element["center"], float(element["scale"]),
+                           queries)

@@ -239,3 +239,29 @@ def test_output_names_never_collide():
   names = complete.output_names(paths)
   assert names == ["a", "a_3", "a_2", "b", "a_4"]
   assert len(set(names)) == len(names)
+
+
+def test_view_serves_the_first_completed_result(tmp_path, model_path, view,
+                                                monkeypatch, capsys):
+  from jaxsc.cli import view as view_cli
+
+  served = []
+  monkeypatch.setattr(view_cli, "serve",
+                      lambda folder, **_: served.append(folder) or 0)
+  cloud = view.points_cam[~view.table_mask]
+  clouds.write_cloud(tmp_path / "b.ply", cloud)
+  clouds.write_cloud(tmp_path / "c.ply", cloud)
+  out = tmp_path / "out"
+  code = _run(tmp_path / "a.ply", tmp_path / "b.ply", tmp_path / "c.ply",
+              "-o", out, "--model", model_path, RES, BATCH, "--nopreview",
+              "--view", "--carve")
+  assert code == 1  # a.ply is missing; b and c completed
+  assert served == [out / "b"]
+  assert "showing b; the others: jaxsc view" in capsys.readouterr().out
+  served.clear()
+  assert _run(tmp_path / "a.ply", "-o", out, "--model", model_path, RES,
+              "--view") == 1
+  assert not served
+  assert "--view: no input completed" in capsys.readouterr().err
+  assert _run("--watch", tmp_path, "-o", out, "--model", model_path,
+              "--view") == 2

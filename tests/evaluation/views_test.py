@@ -194,6 +194,17 @@ def test_sweep_matches_the_evaluation_at_every_pair(binary, root):
     assert sweep.uncertain_iou[i, j] == pytest.approx(means["uncertain/iou"])
   assert (scores[~real] < min(taus)).all()
   assert sweep.best_tau == taus[int(np.nanargmax(sweep.occupied_iou))]
+  # Carving the seen-free space: the sweep and the evaluation still agree.
+  carved = sweeps.collect_outputs(binary, root, split="test", batch_size=2,
+                                  carve=True)
+  assert carved.carved.any()
+  tau, tau_u = taus[0], taus_u[0]
+  assert not (carved.uncertain(tau, tau_u) & carved.carved).any()
+  means = views.mean_view_metrics(views.evaluate_views(
+    binary, root, split="test", threshold=tau, uncertain_threshold=tau_u,
+    chamfer=False, batch_size=2, carve=True))
+  assert sweeps.sweep_outputs(carved, taus, taus_u).uncertain_iou[
+    0, 0] == pytest.approx(means["uncertain/iou"])
 
 
 def test_trinary_sweep_applies_the_trinary_rule(trinary, root):
