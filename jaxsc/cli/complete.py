@@ -50,7 +50,7 @@ import time
 from absl import app
 
 from jaxsc import atomic
-from jaxsc.cli import command
+from jaxsc.cli import command, complete_inputs
 from jaxsc.completion import methods
 
 # Flags that take several numbers: `--intrinsics 1 2 3 4`.
@@ -87,80 +87,9 @@ _FRAME = _define("enum", "frame", "input",
                  "output frame: the input's camera frame, or the world "
                  "(camera_to_world; else gravity-aligned) frame",
                  enum_values=["input", "world"])
-_UNITS = _define("enum", "units", "m",
-                 "unit of input coordinates, of lengths given here and of "
-                 "outputs (16-bit PNG depth is always millimetres)",
-                 enum_values=["m", "cm", "mm"])
-_INTRINSICS = _define("string", "intrinsics", None,
-                      "depth camera: fx fy cx cy, the 9 numbers of a 3x3 K, "
-                      "or a file: JSON/YAML (jaxsc's, ROS camera_info, "
-                      "Open3D PinholeCameraIntrinsic, pyrealsense2 fx fy "
-                      "ppx ppy; plumb_bob / rational_polynomial distortion "
-                      "is undone, other models refused) or text")
-_DEPTH_SCALE = _define("float", "depth_scale", None,
-                       "depth image units per metre: 1000 for millimetres, "
-                       "5000 for TUM RGB-D (the inverse of RealSense's "
-                       "get_depth_scale()); default: 16-bit PNG and uint16 "
-                       ".npy in millimetres, float .npy in --units")
-_MASK = _define("string", "mask", None,
-                "object mask image of a single depth input (non-zero = "
-                "object)")
-_EXTRINSIC = _define("string", "extrinsic", None,
-                     "camera_to_world pose in a z-up world: 16 (4x4) or 12 "
-                     "(3x4) numbers, or a JSON/NPY/text file")
-_POSE = _define("string", "pose", None,
-                "camera_to_world as TF gives it: x y z qx qy qz qw "
-                "(translation in --units, quaternion scalar last), the "
-                "pose of the camera's optical frame (OpenCV axes) in a z-up "
-                "world, e.g. `tf2_echo world camera_depth_optical_frame`; "
-                "instead of --extrinsic")
-_GRAVITY = _define("string", "gravity", None,
-                   "gravity in camera coordinates, pointing DOWN (towards "
-                   "the floor), 3 numbers of any length: 0 1 0 for an "
-                   "upright camera (image rows point down). An "
-                   "accelerometer reads the opposite: give a raw reading "
-                   "as --accelerometer")
-_ACCELEROMETER = _define("string", "accelerometer", None,
-                         "accelerometer reading at rest in camera (optical) "
-                         "coordinates, ax ay az in m/s^2: it reads +g "
-                         "pointing UP, so gravity is its negation; its "
-                         "magnitude must be 9.81 +- 1.5; instead of "
-                         "--gravity")
-_TOPIC = _define("string", "topic", None,
-                 "ROS bag INPUTs (.bag, .db3, .mcap, or a ROS 2 bag folder; "
-                 "pip install 'jaxsc[ros]'): the sensor_msgs/PointCloud2 "
-                 "or depth sensor_msgs/Image topic; each message is a view "
-                 "OUT/<bag stem>_<index>/, posed by the bag's TF")
-_CAMERA_INFO_TOPIC = _define("string", "camera_info_topic", None,
-                             "the depth images' sensor_msgs/CameraInfo; "
-                             "default <topic namespace>/camera_info")
-_WORLD_FRAME = _define("string", "world_frame", None,
-                       "TF frame of a bag's camera_to_world (z up); default "
-                       "the root of the sensor frame's TF tree")
-_EVERY = _define("integer", "every", 1,
-                 "complete every N-th selected message of a bag",
-                 lower_bound=1)
-_START = _define("float", "start", None,
-                 "first message of a bag to complete, seconds from its "
-                 "start")
-_END = _define("float", "end", None,
-               "last message of a bag to complete, seconds from its start")
-_CROP = _define("string", "crop", None,
-                "keep points in the box lo_x lo_y lo_z hi_x hi_y hi_z of the "
-                "output frame (--frame)")
-_REMOVE_PLANE = _define("bool", "remove_plane", False,
-                        "remove the table plane (RANSAC)")
-_PLANE_DISTANCE = _define("float", "plane_distance", None,
-                          "plane inlier distance; default 6 mm")
-_CLUSTER = _define("bool", "cluster", False, "keep the largest cluster")
-_CLUSTER_GAP = _define("float", "cluster_gap", None,
-                       "gap that splits clusters; default 1 cm")
-_OUTLIERS = _define("bool", "remove_outliers", False,
-                    "statistical outlier removal")
-_OUTLIER_NEIGHBORS = _define("integer", "outlier_neighbors", 20,
-                             "k of the outlier test", lower_bound=1)
-_OUTLIER_STD = _define("float", "outlier_std", 3.0,
-                       "outlier cut, in standard deviations")
+# --units, the capture flags (intrinsics, depth scale, mask, orientation,
+# ROS bags) and the cleanup flags (crop, plane, cluster, outliers).
+INPUTS = complete_inputs.define_flags(_define)
 _BATCH_SIZE = COMMAND.batch_size(
   "views per batch (a last, shorter batch is padded to it)")
 _SEED = COMMAND.seed("seed of resampling and sampling")
@@ -200,149 +129,6 @@ _WATCH_INTERVAL = _define("float", "watch_interval", 0.1,
                           lower_bound=0.01)
 
 
-def split_values(text: str | None) -> list[str] | None:
-  """A vector flag's value as a list of numbers (as text) or one path."""
-  if text is None:
-    return None
-  parts = [p for p in text.replace(",", " ").split() if p]
-  return parts if all(command.is_number(p) for p in parts) else [text]
-
-
-def expand_inputs(args: list[str], notes: list[str] | None = None
-                  ) -> list[pathlib.Path]:
-  """Input paths, each directory replaced by its input files (sorted).
-
-  Sidecars (`.json`), masks (`*_mask.*`, each its depth image's) and colour
-  images inside a directory are not inputs (`capture.folder_inputs`); a
-  line per directory with colour images goes to `notes`. Missing paths are
-  kept; they fail one by one. A ROS bag becomes its selected messages
-  (`rosbag.View`s, named by `.stem` as files are).
-  """
-  from jaxsc.io import capture, rosbag
-
-  out = []
-  for arg in args:
-    path = pathlib.Path(arg)
-    if rosbag.is_bag(path):
-      out.extend(_bag_views(path))
-      continue
-    if not path.is_dir():
-      out.append(path)
-      continue
-    inputs, colour = capture.folder_inputs(path)
-    out.extend(inputs)
-    if colour and notes is not None:
-      names = ", ".join(p.name for p in colour[:3])
-      more = f" and {len(colour) - 3} more" if len(colour) > 3 else ""
-      notes.append(f"{path}: skipped {len(colour)} colour image(s) "
-                   f"({names}{more}): depth images are 16-bit")
-  return out
-
-
-def _bag_views(path: pathlib.Path) -> list:
-  """A bag's messages selected by --every, --start and --end.
-
-  Raises:
-    app.UsageError: naming the bag, if it cannot be read or lacks the
-      --topic (listing its topics).
-  """
-  from jaxsc.io import rosbag
-  from jaxsc.io.errors import InputError
-
-  try:
-    bag = rosbag.Bag(path, _TOPIC.value,
-                     camera_info_topic=_CAMERA_INFO_TOPIC.value,
-                     world_frame=_WORLD_FRAME.value)
-  except InputError as err:
-    raise app.UsageError(str(err)) from None
-  views = bag.views(_EVERY.value, _START.value, _END.value)
-  if not views:
-    times = bag.seconds
-    span = f" at {times[0]:.3f} to {times[-1]:.3f} s" if len(times) else ""
-    raise app.UsageError(f"{path}: --start/--end select none of the "
-                         f"{len(times)} message(s) of {_TOPIC.value}{span}")
-  return views
-
-
-def load_flags() -> dict:
-  """The capture flags as `capture.load_capture` keyword arguments.
-
-  Raises:
-    app.UsageError: for two orientations at once (--extrinsic, --pose,
-      --gravity, --accelerometer), a quaternion that is not unit, an
-      accelerometer reading that is not gravity, a bad --depth_scale.
-  """
-  from jaxsc.io import camera, depth
-  from jaxsc.io.errors import InputError
-
-  given = [f"--{flag.name}" for flag in (_EXTRINSIC, _POSE, _GRAVITY,
-                                         _ACCELEROMETER)
-           if flag.value is not None]
-  if len(given) > 1:
-    raise app.UsageError(f"{' and '.join(given)} each give the camera's "
-                         f"orientation: give one")
-  pose, gravity = split_values(_EXTRINSIC.value), split_values(
-    _GRAVITY.value)
-  try:
-    if _POSE.value is not None:
-      pose = camera.pose_from_tf(split_values(_POSE.value))
-    if _ACCELEROMETER.value is not None:
-      gravity = camera.gravity_from_accelerometer(
-        split_values(_ACCELEROMETER.value))
-    depth.check_depth_scale(_DEPTH_SCALE.value)
-  except InputError as err:
-    raise app.UsageError(str(err)) from None
-  except ValueError as err:
-    raise app.UsageError(f"--depth_scale: {err}") from None
-  return dict(units=_UNITS.value, intrinsics=split_values(_INTRINSICS.value),
-              mask=_MASK.value, camera_to_world=pose, gravity=gravity,
-              depth_scale=_DEPTH_SCALE.value)
-
-
-def output_names(paths: list[pathlib.Path]) -> list[str]:
-  """One distinct folder name per input: its stem, numbered where stems
-  repeat, skipping numbers another input's stem already is (`a.ply a.pcd
-  a_2.ply` give `a a_3 a_2`, never one folder for two results)."""
-  stems = [path.stem for path in paths]
-  reserved, taken, names = set(stems), set(), []
-  for stem in stems:
-    name, number = stem, 1
-    while name in taken or (number > 1 and name in reserved):
-      number += 1
-      name = f"{stem}_{number}"
-    taken.add(name)
-    names.append(name)
-  return names
-
-
-def _cleanup(unit_scale: float):
-  """The cleanup flags in metres (lengths are given in --units)."""
-  from jaxsc.completion import preprocess
-
-  crop = split_values(_CROP.value)
-  if crop is not None:
-    if len(crop) != 6:
-      raise app.UsageError(f"--crop needs 6 numbers (lo_x lo_y lo_z hi_x "
-                           f"hi_y hi_z), got {crop}")
-    crop = ([float(v) for v in crop[:3]], [float(v) for v in crop[3:]])
-  defaults = preprocess.Cleanup()
-  lengths = {}
-  for flag, name in ((_PLANE_DISTANCE, "plane_distance"),
-                     (_CLUSTER_GAP, "cluster_gap")):
-    if flag.value is not None:
-      lengths[name] = flag.value * unit_scale
-  try:
-    return preprocess.Cleanup(
-      crop=crop, remove_plane=_REMOVE_PLANE.value,
-      cluster=_CLUSTER.value, remove_outliers=_OUTLIERS.value,
-      outlier_neighbors=_OUTLIER_NEIGHBORS.value,
-      outlier_std=_OUTLIER_STD.value,
-      plane_distance=lengths.get("plane_distance", defaults.plane_distance),
-      cluster_gap=lengths.get("cluster_gap", defaults.cluster_gap))
-  except ValueError as err:
-    raise app.UsageError(str(err)) from None
-
-
 def _stderr(line: str) -> None:
   """One line on stderr, on its own line while a progress bar runs."""
   from tqdm import tqdm
@@ -377,7 +163,7 @@ def _captures(paths, names, log, counts):
   from jaxsc.io.errors import InputError
 
   out = pathlib.Path(_OUTPUT.value)
-  load_kwargs = load_flags()
+  load_kwargs = complete_inputs.load_kwargs(INPUTS)
   for path, name in zip(paths, names, strict=True):
     if _SKIP.value and result_lib.is_complete(out / name, _formats(),
                                               _PREVIEW.value,
@@ -473,19 +259,19 @@ def complete_files(args: list[str]) -> int:
   from jaxsc.io.errors import InputError
 
   notes = []
-  paths = expand_inputs(args, notes)
+  paths = complete_inputs.expand_inputs(args, INPUTS, notes)
   if not paths and not watching:
     raise app.UsageError(f"no input files in {args}")
-  if _MASK.value is not None and (len(paths) > 1 or watching):
+  if INPUTS.mask.value is not None and (len(paths) > 1 or watching):
     raise app.UsageError("--mask is for a single input; give batches their "
                          "masks in sidecar JSON files (or <stem>_mask.png "
                          "beside each depth image)")
-  load_flags()  # usage errors before the model loads
+  complete_inputs.load_kwargs(INPUTS)  # usage errors before the model loads
   log = _Log(COMMAND.quiet.value)
   for note in notes if not log.quiet else ():
     _stderr(f"note: {note}")
-  unit_scale = capture.UNITS[_UNITS.value]
-  kwargs = _settings_kwargs(_cleanup(unit_scale))
+  unit_scale = capture.UNITS[INPUTS.units.value]
+  kwargs = _settings_kwargs(complete_inputs.cleanup(INPUTS, unit_scale))
   _formats()  # a usage error before the model loads
   model = _load_model(log)
   if model is None:
@@ -512,7 +298,9 @@ def complete_files(args: list[str]) -> int:
               f"this folder ({err}); wait for it to end or use another "
               f"--output")
     return 1
-  return _view(output_names(paths), status) if _VIEW.value else status
+  if _VIEW.value:
+    return _view(complete_inputs.output_names(paths), status)
+  return status
 
 
 def _view(names: list[str], status: int) -> int:
@@ -544,8 +332,8 @@ def _complete_locked(model, paths, kwargs, log) -> int:
 
   with tqdm(total=len(paths), unit="view", file=sys.stderr,
             disable=log.quiet or len(paths) < 2) as bar:
-    complete_paths(model, paths, output_names(paths), kwargs, log, counts,
-                   _BATCH_SIZE.value, lambda: bar.update(1))
+    complete_paths(model, paths, complete_inputs.output_names(paths), kwargs,
+                   log, counts, _BATCH_SIZE.value, lambda: bar.update(1))
   skipped = (f", {counts['skipped']} skipped (complete output there)"
              if counts["skipped"] else "")
   log.info(f"done: {counts['done']} of {len(paths)} input(s) "
@@ -594,7 +382,7 @@ def _watch_locked(model, kwargs, log) -> int:
       kwargs, log, counts, batch_size),
     is_done=lambda name: result_lib.is_complete(
       out / name, _formats(), _PREVIEW.value, _GRASPS.value > 0),
-    needs_sidecar=_INTRINSICS.value is None,
+    needs_sidecar=INPUTS.intrinsics.value is None,
     interval=_WATCH_INTERVAL.value, batch_size=batch_size, log=log)
 
 

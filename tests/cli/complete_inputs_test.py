@@ -13,7 +13,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 import jaxsc
-from jaxsc.cli import complete
+from jaxsc.cli import complete, complete_inputs
 from jaxsc.geometry import cameras, frames
 from jaxsc.io import clouds
 
@@ -167,8 +167,9 @@ def test_folder_expansion_pairs_masks_and_notes_colour(tmp_path):
   for name in ("c0.jpg", "c1.png", "c2.png", "c3.png"):
     Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / name)
   notes = []
-  paths = complete.expand_inputs([str(tmp_path)], notes)
+  paths = complete_inputs.expand_inputs([str(tmp_path)], complete.INPUTS, notes)
   assert [p.name for p in paths] == ["a.png", "b.png"]
   assert notes == [f"{tmp_path}: skipped 4 colour image(s) (c0.jpg, c1.png, "
                    f"c2.png and 1 more): depth images are 16-bit"]
-  assert complete.expand_inputs([str(tmp_path)]) == paths
+  again = complete_inputs.expand_inputs([str(tmp_path)], complete.INPUTS)
+  assert again == paths

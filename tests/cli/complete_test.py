@@ -16,7 +16,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))
 import completion_helpers  # noqa: E402
 
 import jaxsc  # noqa: E402
-from jaxsc.cli import complete  # noqa: E402
+from jaxsc.cli import complete, complete_inputs  # noqa: E402
 from jaxsc.geometry import cameras  # noqa: E402
 from jaxsc.io import clouds  # noqa: E402
 
@@ -227,16 +227,14 @@ def test_vector_flag_joining():
   assert complete.command.join_vector_flags(argv, complete.VECTOR_FLAGS) == [
     "p", "--intrinsics=1,-2.5,3e2,4", "in.ply", "--gravity=0,1,0",
     "--extrinsic", "pose.json"]
-  assert complete.split_values("1,2 3") == ["1", "2", "3"]
-  assert complete.split_values("k.json") == ["k.json"]
+  assert complete_inputs.split_values("1,2 3") == ["1", "2", "3"]
+  assert complete_inputs.split_values("k.json") == ["k.json"]
 
 
 def test_output_names_never_collide():
-  from jaxsc.cli import complete
-
   paths = [pathlib.Path(p) for p in ("a.ply", "a.pcd", "a_2.ply", "b.ply",
                                      "x/a.npy")]
-  names = complete.output_names(paths)
+  names = complete_inputs.output_names(paths)
   assert names == ["a", "a_3", "a_2", "b", "a_4"]
   assert len(set(names)) == len(names)
 
