@@ -361,14 +361,18 @@ def clean(points: np.ndarray, cleanup: Cleanup, *, source: str,
     points = points[crop_box(frame, *cleanup.crop)]
     counts["crop"] = len(points)
     _require(points, cleanup.min_points, source, "points inside the crop box")
-  if gravity_known:
-    warnings.extend(check_gravity(points, camera_to_gravity, cleanup))
   if cleanup.remove_plane:
+    before = points
     points, plane, note = _remove_plane(points, cleanup, camera_to_gravity,
                                         gravity_known, rng)
     counts["plane"] = len(points)
+    if gravity_known:  # the removed table says which way is up
+      warnings.extend(check_gravity(before, camera_to_gravity, cleanup,
+                                    plane=plane, fitted=True))
     warnings.extend(note)
     _require(points, cleanup.min_points, source, "points above the plane")
+  elif gravity_known:
+    warnings.extend(check_gravity(points, camera_to_gravity, cleanup))
   if cleanup.cluster:
     points = points[largest_cluster(points, cleanup.cluster_gap)]
     counts["cluster"] = len(points)
@@ -403,8 +407,9 @@ FLIPPED_GRAVITY = (
   "world)")
 
 
-def check_gravity(points: np.ndarray, camera_to_gravity,
-                  cleanup: Cleanup) -> list[str]:
+def check_gravity(points: np.ndarray, camera_to_gravity, cleanup: Cleanup,
+                  *, plane: np.ndarray | None = None,
+                  fitted: bool = False) -> list[str]:
   """A warning when a supplied gravity points against the evident up.
 
   A camera looks at an object on a table from the table's upper side, so
@@ -419,18 +424,21 @@ def check_gravity(points: np.ndarray, camera_to_gravity,
     points: `(n, 3)` camera-frame points, metres.
     camera_to_gravity: `(4, 4)` from the supplied orientation.
     cleanup: the plane's inlier distance and tilt.
+    plane: with `fitted`, the table `--remove_plane` already fitted in the
+      gravity-aligned frame (`fit_plane`'s form; None: it found none).
+    fitted: use `plane` instead of fitting one here.
 
   Returns:
     `[FLIPPED_GRAVITY]` or `[]`.
   """
-  # Its own generator: a check must not change what the caller's draws
-  # (the resampling after cleanup) give.
-  rng = np.random.default_rng(0)
   gravity_points = _apply(camera_to_gravity, points)
-  plane = fit_plane(gravity_points, cleanup.plane_distance,
-                    cleanup.plane_iterations // 4, rng,
-                    up=np.array([0.0, 0.0, 1.0]),
-                    max_tilt_deg=cleanup.max_plane_tilt_deg)
+  if not fitted:
+    # Its own generator: a check must not change what the caller's draws
+    # (the resampling after cleanup) give.
+    plane = fit_plane(gravity_points, cleanup.plane_distance,
+                      cleanup.plane_iterations // 4,
+                      np.random.default_rng(0), up=np.array([0.0, 0.0, 1.0]),
+                      max_tilt_deg=cleanup.max_plane_tilt_deg)
   if plane is None:
     return []
   distance = gravity_points @ plane[:3] + plane[3]
