@@ -35,29 +35,33 @@ def camera_centre(center: np.ndarray, scale: float) -> np.ndarray:
   return -np.asarray(center, np.float64) / float(scale)
 
 
-def seen_free(points: np.ndarray, mask: np.ndarray, center: np.ndarray,
-              scale: float, queries: np.ndarray,
-              margin: float = MARGIN) -> np.ndarray:
-  """Net-frame queries in front of what the camera measured.
+def camera_view(points: np.ndarray, mask: np.ndarray, center: np.ndarray,
+                scale: float) -> visibility.RangeImage:
+  """What the camera measured, seen from its centre in the net frame.
 
   Args:
     points: `(n, 3)` the net-frame input cloud.
     mask: `(n,)` bool, its real points.
     center: `(3,)` the net frame's centre in the gravity-aligned frame.
     scale: its scale (metres per net unit).
-    queries: `(m, 3)` net-frame points.
-    margin: net units a query must clear the measured surface by.
 
   Returns:
-    `(m,)` bool.
+    The `visibility.RangeImage` that `seen_free` and `carve_field` test
+    against (build it once per view).
   """
-  image = visibility.range_image(np.asarray(points)[np.asarray(mask, bool)],
-                                 camera_centre(center, scale))
+  return visibility.range_image(np.asarray(points)[np.asarray(mask, bool)],
+                                camera_centre(center, scale))
+
+
+def seen_free(image: visibility.RangeImage, queries: np.ndarray,
+              margin: float = MARGIN) -> np.ndarray:
+  """`(m,)` bool: net-frame queries `(m, 3)` in front of what the camera
+  measured (`image` from `camera_view`), by `margin` net units."""
   return visibility.seen_free(image, queries, margin)
 
 
-def carve_field(uncertain: np.ndarray, level: float, points: np.ndarray,
-                mask: np.ndarray, center: np.ndarray, scale: float,
+def carve_field(uncertain: np.ndarray, level: float,
+                image: visibility.RangeImage,
                 padding: float) -> tuple[np.ndarray, int]:
   """An uncertain field whose region leaves out the seen-free voxels.
 
@@ -65,7 +69,7 @@ def carve_field(uncertain: np.ndarray, level: float, points: np.ndarray,
     uncertain: `(r, r, r)` the method's masked uncertain field (region
       `>= level`) on the net-frame grid of `padding`.
     level: the region's level, `logit(tau_u)`.
-    points, mask, center, scale: as `seen_free`.
+    image: the view's `camera_view`.
     padding: the grid's cube side is `1 + padding`.
 
   Returns:
@@ -77,8 +81,7 @@ def carve_field(uncertain: np.ndarray, level: float, points: np.ndarray,
   if len(region) == 0:
     return uncertain, 0
   grid = VoxelGrid(uncertain.shape[0], padding)
-  free = seen_free(points, mask, center, scale,
-                   grid.index_to_points(region), MARGIN)
+  free = seen_free(image, grid.index_to_points(region))
   if not free.any():
     return uncertain, 0
   out = np.array(uncertain, copy=True)

@@ -420,8 +420,9 @@ class Model:
     clock = time.perf_counter()
     if settings.carve:
       uncertain, _ = carving.carve_field(
-        uncertain, fields.uncertain_level, view.cloud, view.mask,
-        view.center, view.scale, self.padding)
+        uncertain, fields.uncertain_level,
+        carving.camera_view(view.cloud, view.mask, view.center, view.scale),
+        self.padding)
       timings = dict(timings, carving=time.perf_counter() - clock)
     is_occupied = occupied >= fields.occupied_level
     labels = np.where(is_occupied, 1, np.where(

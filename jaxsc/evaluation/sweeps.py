@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from jaxsc import completion
-from jaxsc.completion import methods
+from jaxsc.completion import carving, methods
 from jaxsc.data import dataset as dataset_lib
 from jaxsc.evaluation import metrics, report, thresholds, views
 
@@ -139,7 +139,8 @@ def collect_outputs(model: completion.Model, root: str, *,
     first, second = description.point_inputs(outputs)
     for i, element in enumerate(batch.elements):
       count = int(batch.counts[i])
-      free = (views.carved_queries(element, batch.queries[i, :count])
+      free = (carving.seen_free(views.camera_view(element),
+                                batch.queries[i, :count])
               if carve else np.zeros(count, bool))
       collected.append((element["labels"], first[i, :count],
                         second[i, :count], encoded.reference[i],

@@ -306,13 +306,14 @@ def evaluate_views(model: completion.Model, root: str, *,
       count = int(batch.counts[i])
       params = dataset.object(int(element["object"])).meta.get("params")
       uncertain = regions.uncertain[i, :count]
-      if settings.carve:
-        uncertain = uncertain & ~carved_queries(element,
-                                                batch.queries[i, :count])
+      seen = camera_view(element) if settings.carve else None
+      if seen is not None:
+        uncertain = uncertain & ~carving.seen_free(seen,
+                                                   batch.queries[i, :count])
       row = _point_row(model, settings, element,
                        regions.occupied[i, :count], uncertain, params or {})
       row.update(_mesh_row(model, settings, grids, i, element,
-                           (truth, region_truth), chamfer_samples))
+                           (truth, region_truth), chamfer_samples, seen))
       row["seconds"] = seconds + time.perf_counter() - clock
       rows.append(row)
     if progress is not None:
@@ -385,18 +386,17 @@ def _point_row(model, settings, element, occupied, uncertain,
           **{k: float(v) for k, v in values.items()}}
 
 
-def _mesh_row(model, settings, grids, i, element, truths, samples) -> dict:
+def _mesh_row(model, settings, grids, i, element, truths, samples,
+              seen=None) -> dict:
   if grids is None:
     return {"occupied/chamfer_l1": math.nan,
             "uncertain/chamfer_l1": math.nan, "occupied/faces": math.nan,
             "uncertain/faces": math.nan}
   truth, region_truth = truths
   field = grids.uncertain[i]
-  if settings.carve:
-    field, _ = carving.carve_field(
-      field, grids.fields.uncertain_level, element["points"],
-      element["mask"], element["center"], float(element["scale"]),
-      model.padding)
+  if seen is not None:  # carving: the view's `camera_view`
+    field, _ = carving.carve_field(field, grids.fields.uncertain_level, seen,
+                                   model.padding)
   occupied, uncertain = completion.region_meshes(
     grids.occupied[i], field, grids.fields, settings,
     padding=model.padding)
@@ -413,14 +413,9 @@ def _mesh_row(model, settings, grids, i, element, truths, samples) -> dict:
           "uncertain/faces": len(uncertain.faces)}
 
 
-def carved_queries(element: Mapping, queries: np.ndarray) -> np.ndarray:
-  """`(q,)` bool: a view's net-frame queries the camera saw as free.
-
-  Args:
-    element: an `evaluation_dataset` element (its net-frame `points` and
-      `mask`, and the net frame's `center` and `scale`).
-    queries: `(q, 3)` net-frame points.
-  """
-  return carving.seen_free(element["points"], element["mask"],
-                           element["center"], float(element["scale"]),
-                           queries)
+def camera_view(element: Mapping):
+  """A view's `carving.camera_view`, from an `evaluation_dataset` element
+  (its net-frame `points` and `mask`, the net frame's `center` and
+  `scale`)."""
+  return carving.camera_view(element["points"], element["mask"],
+                             element["center"], float(element["scale"]))

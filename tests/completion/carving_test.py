@@ -30,9 +30,8 @@ def test_carve_field_lowers_only_seen_free_region_voxels():
   center, scale = np.array([0.0, 0.0, 2.0]), 1.0  # camera at (0, 0, -2)
   level = 0.0
   uncertain = np.full((res, res, res), 1.0, np.float32)  # all uncertain
-  carved, count = carving.carve_field(uncertain, level, points,
-                                      np.ones(3000, bool), center, scale,
-                                      padding)
+  image = carving.camera_view(points, np.ones(3000, bool), center, scale)
+  carved, count = carving.carve_field(uncertain, level, image, padding)
   removed = carved < level
   assert count == removed.sum() > 0
   z = centres[..., 2]
