@@ -230,11 +230,11 @@ def read_grasps(path: str | os.PathLike) -> ResultGrasps:
     records = data["grasps"]
     if not isinstance(records, list):
       raise TypeError("grasps must be a list")
+    column = lambda key, shape: lookup.finite_array(  # noqa: E731
+      [r[key] for r in records], shape)
     grasps = grasping.Grasps(
-      poses=_array([r["pose"] for r in records], (-1, 4, 4)),
-      widths=_array([r["width"] for r in records], (-1,)),
-      scores=_array([r["score"] for r in records], (-1,)),
-      contacts=_array([r["contacts"] for r in records], (-1, 2, 3)))
+      poses=column("pose", (-1, 4, 4)), widths=column("width", (-1,)),
+      scores=column("score", (-1,)), contacts=column("contacts", (-1, 2, 3)))
     gripper = data["gripper_m"]
     gripper = grasping.Gripper(**{
       key: tuple(map(float, value)) if isinstance(value, list)
@@ -255,15 +255,3 @@ def read_grasps(path: str | os.PathLike) -> ResultGrasps:
     raise InputError(path, f"not a jaxsc grasps.json "
                      f"({type(err).__name__}: {err})") from None
 
-
-def _array(values, shape) -> np.ndarray:
-  """Finite float64 numbers of a shape (`-1`: the number of grasps)."""
-  array = np.asarray(values, np.float64)
-  if not values:
-    array = array.reshape([0 if n == -1 else n for n in shape])
-  if array.ndim != len(shape) or any(
-      n != -1 and n != m for n, m in zip(shape, array.shape, strict=True)):
-    raise ValueError(f"expected shape {shape}, got {array.shape}")
-  if not np.isfinite(array).all():
-    raise ValueError("not all finite")
-  return array

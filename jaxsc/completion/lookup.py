@@ -229,11 +229,11 @@ def result_fields(folder: pathlib.Path) -> dict:
       frame=str(summary["frame"]["output"]),
       frame_source=str(summary["frame"]["orientation_from"]),
       units=str(summary["frame"]["units"]),
-      center=_matrix(norm["center_gravity_m"], (3,)),
+      center=finite_array(norm["center_gravity_m"], (3,)),
       scale=float(norm["scale_m"]),
-      camera_to_gravity=_matrix(norm["camera_to_gravity"], (4, 4)),
-      net_to_output=_matrix(norm["net_to_output"], (4, 4)),
-      grid_bounds=_matrix(norm["grid_bounds_net"], (2, 3)),
+      camera_to_gravity=finite_array(norm["camera_to_gravity"], (4, 4)),
+      net_to_output=finite_array(norm["net_to_output"], (4, 4)),
+      grid_bounds=finite_array(norm["grid_bounds_net"], (2, 3)),
       counts=dict(summary.get("points", {})),
       timings=dict(summary.get("timings_s", {})),
       warnings=list(summary.get("warnings", [])))
@@ -258,9 +258,19 @@ def result_fields(folder: pathlib.Path) -> dict:
     points=_scene_points(folder))
 
 
-def _matrix(value, shape) -> np.ndarray:
+def finite_array(value, shape: tuple[int, ...]) -> np.ndarray:
+  """`value` as float64 of `shape` (a -1 matches any length, an empty list
+  has length 0 there), every number finite.
+
+  Raises:
+    ValueError: for another shape or a NaN / infinite number.
+  """
   array = np.asarray(value, np.float64)
-  if array.shape != shape or not np.isfinite(array).all():
+  if array.size == 0 and -1 in shape:
+    array = array.reshape([0 if n == -1 else n for n in shape])
+  if array.ndim != len(shape) or any(
+      n not in (-1, m) for n, m in zip(shape, array.shape, strict=True)
+  ) or not np.isfinite(array).all():
     raise ValueError(f"expected finite numbers of shape {shape}, got "
                      f"{array.shape}")
   return array
