@@ -141,7 +141,7 @@ def collect_outputs(model: completion.Model, root: str, *,
       count = int(batch.counts[i])
       free = (carving.seen_free(views.camera_view(element),
                                 batch.queries[i, :count])
-              if carve else np.zeros(count, bool))
+              if carve else None)
       collected.append((element["labels"], first[i, :count],
                         second[i, :count], encoded.reference[i],
                         element["handle"][:count],
