@@ -97,6 +97,18 @@ def _manager(directory: str, keep: int, best: bool) -> ocp.CheckpointManager:
   return ocp.CheckpointManager(os.path.abspath(directory), options=options)
 
 
+def _await_tmp_cleanup(manager: ocp.CheckpointManager) -> None:
+  """Waits for the cleanup of unfinished saves the manager started on open.
+
+  `CheckpointManager.close` (orbax 0.12) does not wait for it, and a cleanup
+  thread still listing the directory after the caller removed it fails loudly
+  (seen as a flaky test); a later `save` waits for it, a bare close did not.
+  """
+  wait = getattr(manager, "_maybe_await_cleanup_tmp_directory", None)
+  if wait is not None:
+    wait()
+
+
 class Checkpoints:
   """The latest and the best checkpoints of one workdir."""
 
@@ -215,6 +227,7 @@ class Checkpoints:
     self.best.wait_until_finished()
 
   def close(self) -> None:
-    """Waits for pending saves and releases the managers."""
-    self.latest.close()
-    self.best.close()
+    """Waits for pending saves and tmp-directory cleanups; releases both."""
+    for manager in (self.latest, self.best):
+      _await_tmp_cleanup(manager)
+      manager.close()
