@@ -286,11 +286,12 @@ class SplitFlags:
   augment: flags.FlagHolder
   seed: flags.FlagHolder
   quiet: flags.FlagHolder
+  views: flags.FlagHolder
 
 
 def define_split_flags(command: Command, *, split: str) -> SplitFlags:
   """Defines `--dataset --protocol --split --output --max_views
-  --batch_size --augment --seed` (`jaxsc evaluate`, `jaxsc sweep`).
+  --batch_size --augment --seed --views` (`jaxsc evaluate`, `jaxsc sweep`).
 
   Args:
     command: the command.
@@ -315,26 +316,34 @@ def define_split_flags(command: Command, *, split: str) -> SplitFlags:
                    "Algorithm 1's noise on the inputs, as the official "
                    "evaluation"),
     seed=command.seed("seed of the inputs and sampling"),
-    quiet=command.quiet)
+    quiet=command.quiet,
+    views=define("enum", "views", "all",
+                 "which views of the split: all, or only those drawn from "
+                 "the uniform view distribution (the paper's) or from the "
+                 "handle-hidden one", enum_values=["all", "uniform",
+                                                   "hidden"]))
 
 
 def split_views(split_flags: SplitFlags, log: Callable[[str], None]
                 ) -> tuple[str, int, int] | None:
   """`(protocol, views in the split, views to use)`, or None after logging
   why the dataset cannot serve them."""
-  from jaxsc.data.dataset import Dataset, DatasetError
+  from jaxsc.data.dataset import DatasetError
   from jaxsc.evaluation import views
 
   protocol = views.protocol_name(split_flags.protocol.value)
   try:
-    total = len(Dataset(split_flags.dataset.value).split(
-      protocol, split_flags.split.value))
+    total = len(views.split_positions(
+      split_flags.dataset.value, protocol, split_flags.split.value,
+      split_flags.views.value))
   except DatasetError as err:
     log(f"error: --dataset: {err}")
     return None
   views = len(views.select_views(total, split_flags.max_views.value))
   if not views:
     log(f"error: --dataset {split_flags.dataset.value}: the {protocol} "
-        f"{split_flags.split.value} split holds no view")
+        f"{split_flags.split.value} split holds no view"
+        + ("" if split_flags.views.value == "all" else
+           f" drawn from the {split_flags.views.value} distribution"))
     return None
   return protocol, total, views

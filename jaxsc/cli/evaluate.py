@@ -173,7 +173,8 @@ def evaluate() -> int:
           uncertain_cells=_UNCERTAIN_CELLS.value,
           max_views=_DATA.max_views.value,
           batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
-          seed=_DATA.seed.value, progress=bar.update)
+          seed=_DATA.seed.value, distribution=_DATA.views.value,
+          progress=bar.update)
       except DatasetError as err:
         log(f"error: --dataset: {err}")
         return 1
@@ -190,7 +191,9 @@ def evaluate() -> int:
                      "views": len(column_rows)}
   info = {"dataset": _DATA.dataset.value,
           "protocol": protocol, "split": _DATA.split.value,
-          "views": f"{num_views} of {total}",
+          "views": f"{num_views} of {total}"
+          + ("" if _DATA.views.value == "all"
+             else f" drawn from the {_DATA.views.value} distribution"),
           "mesh grid": f"{_RESOLUTION.value}^3"
           + (" multiresolution" if _MULTIRES.value else " dense"),
           "chamfer": (f"{_CHAMFER_SAMPLES.value} samples per surface"

@@ -155,7 +155,7 @@ def sweep() -> int:
         max_queries=_MAX_QUERIES.value or None,
         batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
         seed=_DATA.seed.value, target=_SAFE_RECALL.value,
-        progress=bar.update)
+        distribution=_DATA.views.value, progress=bar.update)
     except DatasetError as err:
       log(f"error: --dataset: {err}")
       return 1
@@ -175,7 +175,8 @@ def sweep() -> int:
   # The path as given: an absolute one would name this machine's folders
   # in committed model files.
   tuned_on = {"dataset": _DATA.dataset.value,
-              "protocol": protocol, "split": _DATA.split.value}
+              "protocol": protocol, "split": _DATA.split.value,
+              "views": _DATA.views.value}
   atomic.write_text(out / "sweep.json", json.dumps(
     {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
   tau, tau_u = result.best

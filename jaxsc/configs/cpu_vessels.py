@@ -45,15 +45,27 @@ def get_config(arg=None):
     config.model.sizes = ml_collections.ConfigDict(
       {"unet_start": 16,
        "unet_depth": 3 if args.candidate == "planes32" else 4})
+  config.train.learning_rate = 3e-4
+  apply_recipe(config, args.schedule, args.steps)
+  return config
+
+
+def apply_recipe(config: ml_collections.ConfigDict, schedule: str,
+                 steps: int) -> None:
+  """The default models' data and loop settings, set on `config` in place.
+
+  Novel-instance protocol, batch 8 without rate scaling, `schedule`
+  ("constant" or "cosine" with 200 warm-up steps) over `steps`, checkpoints
+  and validations (48 views) every 250 steps. The baselines (dropout.py,
+  vae.py `:size=cpu`) share it, so that all four methods see the same data.
+  """
   config.data.protocol = "novel_instance"
   config.train.batch_size = 8
   config.train.scale_lr = False
-  config.train.learning_rate = 3e-4
-  config.train.schedule = args.schedule
-  config.train.warmup_steps = 200 if args.schedule == "cosine" else 0
-  config.train.num_steps = args.steps
+  config.train.schedule = schedule
+  config.train.warmup_steps = 200 if schedule == "cosine" else 0
+  config.train.num_steps = steps
   config.train.checkpoint_every = 250
   config.train.log_every = 25
   config.eval.every = 250
   config.eval.num_views = 48
-  return config

@@ -96,6 +96,11 @@ def get_config(arg=None):
   # Largest shift of each box corner coordinate when pretraining the flow
   # (official bbox jitter), net-frame units.
   config.train.box_jitter = 0.1
+  # The voxel baselines' reconstruction targets: "nearest" gives every voxel
+  # the label of its nearest query (the official way; brute force, seconds
+  # a step on a CPU); "queries" scores each query against the logit of the
+  # voxel holding it, the same objective in expectation at O(queries).
+  config.train.voxel_targets = "nearest"
 
   config.eval = ml_collections.ConfigDict()
   config.eval.every = 2000           # steps between validations; 0 never

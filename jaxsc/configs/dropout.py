@@ -12,17 +12,34 @@ scaled by the batch as well (0.032), which the method brief judges
 unintended. Validation uses the deterministic pass; test-time sampling is
 `jaxsc evaluate`'s.
 
-Result: not yet trained.
+`:size=cpu` is the 2-core CPU variant the committed `dropout` model was
+trained with (docs/baselines.md): the same layers at a quarter of the
+widths, channels (16, 32, 64) and a 512-wide bottleneck, 2,266,497
+parameters instead of 35,534,289, on the vessel recipe of the default
+models (batch 8, novel instance), AdamW 5e-4 on a cosine schedule over
+`:steps=N` (default 10,000), and `voxel_targets = "queries"`.
 """
 
-from jaxsc.configs import default
+import ml_collections
+
+from jaxsc.configs import cpu_vessels, default
+
+# The widths of the CPU-sized variant (`:size=cpu`).
+CPU_SIZES = {"channels": (16, 32, 64), "latent": 512}
 
 
 def get_config(arg=None):
-  """The shared defaults with the dropout net, its rate and queries."""
-  del arg
+  """The dropout net, paper-sized (default) or `:size=cpu,steps=N`."""
+  args = default.parse_arg(arg, size="paper", steps=10_000)
   config = default.get_config()
   config.model.arch = "mc_dropout"
   config.data.num_queries = 4096
   config.train.learning_rate = 1e-3
+  if args.size == "cpu":
+    config.model.sizes = ml_collections.ConfigDict(CPU_SIZES)
+    config.train.learning_rate = 5e-4
+    config.train.voxel_targets = "queries"
+    cpu_vessels.apply_recipe(config, "cosine", args.steps)
+  elif args.size != "paper":
+    raise ValueError(f"size must be paper or cpu, got {args.size!r}")
   return config

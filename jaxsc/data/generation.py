@@ -102,6 +102,21 @@ def object_seeds(config: DatasetConfig, index: int
   return query_seed, view_seeds
 
 
+def drawn_hidden(config: DatasetConfig, view: int) -> bool:
+  """Whether stored view `view` was drawn from `config.hidden_view`.
+
+  `random_view` decides with the first number of the view's generator, so
+  the view's seed tells without rendering anything.
+
+  Args:
+    config: the dataset's config.
+    view: the view's global index (`object * views_per_object + j`).
+  """
+  obj, j = divmod(int(view), config.views_per_object)
+  seed = object_seeds(config, obj)[1][j]
+  return bool(np.random.default_rng(seed).random() < config.hidden_fraction)
+
+
 def random_view(config: DatasetConfig, shape, rng: np.random.Generator,
                 renderer: raycast.Renderer) -> views.View:
   """One view drawn from the config's mix of uniform and handle-hidden

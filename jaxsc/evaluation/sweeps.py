@@ -90,6 +90,7 @@ def collect_outputs(model: completion.Model, root: str, *,
                     max_queries: int | None = None, batch_size: int = 4,
                     augment: bool = True, seed: int = 0,
                     carve: bool | None = None,
+                    distribution: str = "all",
                     progress: Callable[[int], None] | None = None
                     ) -> PointOutputs:
   """Runs the network once over a split's views for a threshold sweep.
@@ -132,7 +133,8 @@ def collect_outputs(model: completion.Model, root: str, *,
   collected = []
   for batch in views.view_batches(root, protocol, split, config,
                                   max_views=max_views, batch_size=batch_size,
-                                  max_queries=max_queries):
+                                  max_queries=max_queries,
+                                  distribution=distribution):
     encoded = model.encode_views(batch.cloud, settings, fields=fields)
     outputs = views.query_outputs(model, fields, encoded.state,
                                   batch.queries)
@@ -335,7 +337,8 @@ def sweep_split(model: completion.Model, root: str, *,
     taus_u: see `sweep_outputs`.
     target: the hidden-handle recall of the `safe` point.
     **kwargs: `collect_outputs` keyword arguments (protocol, split,
-      max_views, max_queries, batch_size, augment, seed, progress).
+      max_views, max_queries, batch_size, augment, seed, distribution,
+      progress).
 
   Returns:
     The `SweepResult`.

@@ -53,7 +53,7 @@ from jaxsc.completion import carving, methods
 from jaxsc.completion import settings as settings_lib
 from jaxsc.data import augment as augment_lib
 from jaxsc.data import dataset as dataset_lib
-from jaxsc.data import objects, pipeline
+from jaxsc.data import generation, objects, pipeline
 from jaxsc.evaluation import bootstrap, metrics, uncertain_truth
 from jaxsc.geometry import cameras, frames
 from jaxsc.meshing import chunks
@@ -79,6 +79,38 @@ def pipeline_config(model: completion.Model, *, augment: bool = True,
     batch_size=1, num_points=model.num_points, padding=model.padding,
     trinary=True, augment=augment_lib.AugmentConfig() if augment else None,
     seed=seed)
+
+
+# Which views of a split to use: every one, or those drawn from one of the
+# dataset's two view distributions (`DatasetConfig.view`, uniform over the
+# upper hemisphere as the paper's; `DatasetConfig.hidden_view`, from the
+# side opposite the handle).
+VIEW_DISTRIBUTIONS = ("all", "uniform", "hidden")
+
+
+def split_positions(root: str, protocol: str, split: str,
+                    distribution: str = "all") -> np.ndarray:
+  """Positions, in the split's order, of its views from `distribution`.
+
+  Args:
+    root: the dataset directory.
+    protocol: "view", "instance" or a full protocol name.
+    split: "train", "val" or "test".
+    distribution: one of `VIEW_DISTRIBUTIONS`.
+
+  Returns:
+    `(k,)` int64 positions into the split's views, ascending.
+  """
+  if distribution not in VIEW_DISTRIBUTIONS:
+    raise ValueError(f"distribution must be one of {VIEW_DISTRIBUTIONS}, "
+                     f"got {distribution!r}")
+  dataset = dataset_lib.Dataset(root)
+  indices = dataset.split(protocol_name(protocol), split)
+  if distribution == "all":
+    return np.arange(len(indices), dtype=np.int64)
+  hidden = np.array([generation.drawn_hidden(dataset.config, int(i))
+                     for i in indices], bool)
+  return np.flatnonzero(hidden if distribution == "hidden" else ~hidden)
 
 
 def select_views(num_views: int, max_views: int | None) -> np.ndarray:
@@ -163,7 +195,8 @@ class ViewBatch:
 def view_batches(root: str, protocol: str, split: str,
                  config: pipeline.PipelineConfig, *,
                  max_views: int | None = None, batch_size: int = 4,
-                 max_queries: int | None = None) -> Iterator[ViewBatch]:
+                 max_queries: int | None = None,
+                 distribution: str = "all") -> Iterator[ViewBatch]:
   """The views of a split in batches of `batch_size`.
 
   Args:
@@ -175,6 +208,8 @@ def view_batches(root: str, protocol: str, split: str,
     batch_size: views per compiled call.
     max_queries: keep each view's first queries only (the stored order
       is random), or None for all.
+    distribution: the views drawn from which view distribution
+      (`split_positions`); `max_views` spreads over those.
 
   Yields:
     `ViewBatch`es.
@@ -184,7 +219,8 @@ def view_batches(root: str, protocol: str, split: str,
                      f"{batch_size!r}")
   ds = pipeline.evaluation_dataset(root, protocol_name(protocol), split,
                                    config)
-  positions = select_views(len(ds), max_views)
+  candidates = split_positions(root, protocol, split, distribution)
+  positions = candidates[select_views(len(candidates), max_views)]
   for start in range(0, len(positions), batch_size):
     elements = [_truncate(ds[int(p)], max_queries)
                 for p in positions[start:start + batch_size]]
@@ -239,6 +275,7 @@ def evaluate_views(model: completion.Model, root: str, *,
                    uncertain_cells: int = 64, carve: bool = False,
                    max_views: int | None = None, batch_size: int = 4,
                    augment: bool = True, seed: int = 0,
+                   distribution: str = "all",
                    progress: Callable[[int], None] | None = None
                    ) -> list[dict]:
   """Per-view metrics of a model and method on a dataset split.
@@ -265,6 +302,8 @@ def evaluate_views(model: completion.Model, root: str, *,
     batch_size: views per compiled call.
     augment: Algorithm 1's noise on the inputs.
     seed: seeds the inputs (with each view's index) and the sampling.
+    distribution: only the views drawn from this view distribution
+      (`split_positions`).
     progress: called with the number of views done after each batch.
 
   Returns:
@@ -289,7 +328,8 @@ def evaluate_views(model: completion.Model, root: str, *,
   config = pipeline_config(model, augment=augment, seed=seed)
   rows = []
   for batch in view_batches(root, protocol, split, config,
-                            max_views=max_views, batch_size=batch_size):
+                            max_views=max_views, batch_size=batch_size,
+                            distribution=distribution):
     clock = time.perf_counter()
     if chamfer:
       encoded = grids = model.region_grids(batch.cloud, settings)

@@ -22,6 +22,7 @@ CONFIG_DIR = os.path.normpath(
   os.path.join(os.path.dirname(__file__), "..", "configs"))
 DATA_SOURCES = ("views", "synthetic")
 PROTOCOLS = ("novel_view", "novel_instance")
+VOXEL_TARGETS = ("nearest", "queries")
 # Sections whose keys the model factory checks itself.
 _OPEN_SECTIONS = ("model.sizes",)
 
@@ -198,6 +199,8 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
            f"{PROTOCOLS}, got {d.protocol!r}")
   query_kinds(config)
   _require(t.box_jitter >= 0, "config.train.box_jitter must be >= 0")
+  _require(t.voxel_targets in VOXEL_TARGETS, f"config.train.voxel_targets "
+           f"must be one of {VOXEL_TARGETS}, got {t.voxel_targets!r}")
   if config.model.arch == "vae":
     _require(bool(t.flow_params), "config.train.flow_params is empty; the "
              "VAE needs its box flow: train the realnvp config "

@@ -82,15 +82,18 @@ def dropout_net_loss(logits: jax.Array, targets: jax.Array) -> jax.Array:
   """The MC-dropout net's loss: BCE with logits, mean over all voxels.
 
   Args:
-    logits: `(b, r, r, r)` voxel logits (`DropoutNet.train_forward`).
-    targets: `(b, r, r, r)` voxel occupancy in [0, 1]
+    logits: `(b, r, r, r)` voxel logits (`DropoutNet.train_forward`), or
+      `(b, m)` those of the voxels holding `m` query points
+      (`voxels.lookup`).
+    targets: voxel (or query) occupancy in [0, 1], shaped like `logits`
       (`voxels.transfer_nearest` or `voxels.evaluate_at_centres`).
 
   Returns:
     The mean BCE.
   """
-  if logits.ndim != 4:
-    raise ValueError(f"logits must be (b, r, r, r), got {logits.shape}")
+  if logits.ndim not in (2, 4):
+    raise ValueError(f"logits must be (b, r, r, r) or (b, m), got "
+                     f"{logits.shape}")
   return binary_loss(logits, targets)
 
 
@@ -132,7 +135,8 @@ def gaussian_nll(x: jax.Array, mean: jax.Array,
 
 
 def vae_loss(logits: jax.Array, targets: jax.Array, mean: jax.Array,
-             logvar: jax.Array, box_latent: jax.Array | None = None
+             logvar: jax.Array, box_latent: jax.Array | None = None,
+             voxels_per_target: float = 1.0
              ) -> tuple[jax.Array, dict[str, jax.Array]]:
   """PSSNet's loss: reconstruction + KL + box NLL, averaged over the batch.
 
@@ -144,25 +148,31 @@ def vae_loss(logits: jax.Array, targets: jax.Array, mean: jax.Array,
   expectation, with the same gradient in expectation and no variance.
 
   Args:
-    logits: `(b, r, r, r)` decoded logits (`TrainOutputs.logits`).
-    targets: `(b, r, r, r)` voxel occupancy in [0, 1].
+    logits: `(b, r, r, r)` decoded logits (`TrainOutputs.logits`), or
+      `(b, m)` those of the voxels holding `m` query points.
+    targets: voxel (or query) occupancy in [0, 1], shaped like `logits`.
     mean, logvar: `(b, latent)` posterior parameters.
     box_latent: optional `(b, k)` latent of the true box (a frozen flow's
       `inverse`); its gradient is stopped.
+    voxels_per_target: scales the BCE sum over targets; `r^3 / m` for query
+      targets makes it an estimate of the sum over voxels, which keeps the
+      balance with the KL.
 
   Returns:
     `(loss, terms)`: the scalar loss and a dict of the batch-mean
     "reconstruction", "kl" and "box_nll" (0 without a box).
   """
-  if logits.ndim != 4 or targets.shape != logits.shape:
-    raise ValueError(f"logits and targets must be one (b, r, r, r) shape, "
-                     f"got {logits.shape} and {targets.shape}")
+  if logits.ndim not in (2, 4) or targets.shape != logits.shape:
+    raise ValueError(f"logits and targets must be one (b, r, r, r) or "
+                     f"(b, m) shape, got {logits.shape} and "
+                     f"{targets.shape}")
   if mean.ndim != 2 or mean.shape[0] != logits.shape[0]:
     raise ValueError(f"mean must be (b, latent) with b = {logits.shape[0]},"
                      f" got {mean.shape}")
   bce = optax.losses.sigmoid_binary_cross_entropy(
     logits, targets.astype(logits.dtype))
-  reconstruction = jnp.mean(jnp.sum(bce, axis=(1, 2, 3)))
+  reconstruction = voxels_per_target * jnp.mean(
+    jnp.sum(bce.reshape(bce.shape[0], -1), axis=1))
   if box_latent is None:
     kl = jnp.mean(gaussian_kl(mean, logvar))
     box_nll = jnp.zeros((), jnp.float32)

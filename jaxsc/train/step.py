@@ -13,7 +13,9 @@ metrics)` picked by `make_loss_fn`, one explicit branch per architecture:
   conv_onet_*  BCE of the occupancy logit (binary) or 3-way CE (trinary),
                mean over query points.
   mc_dropout   voxel BCE, all dropouts on; voxel targets take the label of
-               the nearest query point (`voxels.transfer_nearest`).
+               the nearest query point (`voxels.transfer_nearest`), or with
+               `config.train.voxel_targets = "queries"` each query is
+               scored against the logit of its voxel (`voxels.lookup`).
   vae          reconstruction + KL + box NLL (`losses.vae_loss`) with the
                box latent from a frozen, pretrained RealNVP.
   realnvp      NLL of jittered boxes (`losses.flow_nll`).
@@ -72,12 +74,36 @@ def voxel_targets(batch: Batch, resolution: int, padding: float
                                  padding)
 
 
-def _dropout_net_loss(model, batch: Batch, key):
+def _reconstruction(logits: jax.Array, batch: Batch, model, mode: str
+                    ) -> tuple[jax.Array, jax.Array, float]:
+  """What a voxel baseline's BCE compares, by `config.train.voxel_targets`.
+
+  Args:
+    logits: `(b, r, r, r)` decoded voxel logits.
+    mode: "nearest" (voxel targets) or "queries" (voxel logits at queries).
+
+  Returns:
+    `(logits, targets, voxels_per_target)`: `(b, r, r, r)` both with 1 for
+    "nearest"; `(b, m)` both and `r^3 / m` for "queries", so that a sum over
+    targets scaled by it estimates the sum over voxels.
+  """
+  if mode == "queries":
+    occupied = (batch.labels == 1).astype(jnp.float32)
+    return (voxels.lookup(logits, batch.queries, model.padding), occupied,
+            model.resolution ** 3 / batch.queries.shape[1])
+  return logits, voxel_targets(batch, model.resolution, model.padding), 1.0
+
+
+def _dropout_net_loss(mode: str) -> LossFn:
   """Voxel BCE of the MC-dropout net in training mode."""
-  logits = model.train_forward(batch.cloud, key=key)
-  target = voxel_targets(batch, model.resolution, model.padding)
-  loss = losses.dropout_net_loss(logits, target)
-  return loss, {"accuracy": _accuracy((logits > 0) == (target > 0.5))}
+
+  def loss_fn(model, batch: Batch, key):
+    logits, target, _ = _reconstruction(
+      model.train_forward(batch.cloud, key=key), batch, model, mode)
+    loss = losses.dropout_net_loss(logits, target)
+    return loss, {"accuracy": _accuracy((logits > 0) == (target > 0.5))}
+
+  return loss_fn
 
 
 def _bounds(batch: Batch) -> tuple[jax.Array, jax.Array]:
@@ -115,7 +141,7 @@ def boxes(batch: Batch, key: jax.Array | None = None,
   return corners
 
 
-def _vae_loss(flow: nnx.Module) -> LossFn:
+def _vae_loss(flow: nnx.Module, mode: str) -> LossFn:
   """PSSNet's loss; `flow` is the pretrained box flow, never trained."""
   flow_graph, flow_state = nnx.split(flow)
 
@@ -123,9 +149,9 @@ def _vae_loss(flow: nnx.Module) -> LossFn:
     box_flow = nnx.merge(flow_graph, flow_state)
     box_latent = jax.lax.stop_gradient(box_flow.inverse(boxes(batch))[0])
     out = model.train_forward(batch.cloud, box_latent, key=key)
-    target = voxel_targets(batch, model.resolution, model.padding)
-    loss, terms = losses.vae_loss(out.logits, target, out.mean, out.logvar,
-                                  box_latent)
+    logits, target, scale = _reconstruction(out.logits, batch, model, mode)
+    loss, terms = losses.vae_loss(logits, target, out.mean, out.logvar,
+                                  box_latent, voxels_per_target=scale)
     return loss, terms
 
   return loss_fn
@@ -155,12 +181,13 @@ def make_loss_fn(config, flow: nnx.Module | None = None) -> LossFn:
   arch = config.model.arch
   if arch in CONV_ONET_ARCHS:
     return _conv_onet_loss(int(config.model.num_classes))
+  mode = config.train.get("voxel_targets", "nearest")
   if arch == "mc_dropout":
-    return _dropout_net_loss
+    return _dropout_net_loss(mode)
   if arch == "vae":
     if flow is None:
       raise ValueError("the VAE needs its pretrained box flow")
-    return _vae_loss(flow)
+    return _vae_loss(flow, mode)
   if arch == "realnvp":
     return _flow_loss(float(config.train.box_jitter))
   raise ValueError(f"no training objective for config.model.arch {arch!r}")

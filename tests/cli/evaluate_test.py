@@ -138,6 +138,12 @@ def test_evaluate_point_metrics_only(root, models, tmp_path):
   assert len(rows) == 2 and rows[0]["occupied/chamfer_l1"] == "nan"
   assert rows[0]["uncertain/chamfer_l1"] == "nan"
   assert {r["threshold"] for r in rows} == {"0.4"}
+  # --views=hidden keeps them all here (every view hides the handle).
+  hidden = _run(evaluate, f"--model={models['trinary']}", f"--dataset={root}",
+                f"--output={out}", "--nochamfer", "--views=hidden", *FAST)
+  assert hidden == 0 and len(_read_csv(out / "views.csv")) == 2
+  summary = json.loads((out / "summary.json").read_text())
+  assert "hidden distribution" in summary["info"]["views"]
   # --bootstrap=0: the means alone; meshes not extracted are not empty.
   off = _run(evaluate, f"--model={models['trinary']}", f"--dataset={root}",
              f"--output={out}", "--nochamfer", *FAST, "--bootstrap=0")
@@ -193,6 +199,9 @@ def test_evaluate_errors(root, models, tmp_path):
               f"--output={tmp_path / 'o'}") == 1
   # Two objects: the novel-instance test split is empty.
   assert _run(evaluate, trinary, "--protocol=instance", *common) == 1
+  # Every view of this dataset hides the handle: none is uniform.
+  assert _run(evaluate, trinary, "--views=uniform", *common) == 1
+  assert _run(evaluate, trinary, "--views=sideways", *common) == 2
   assert not (tmp_path / "o").exists()
 
 

@@ -290,3 +290,44 @@ def test_region_meshes_is_the_complete_path(trinary, root):
   assert uncertain.volume == pytest.approx(both.volume)
   assert len(filtered.faces) == len(alone.faces)
   assert filtered.volume == pytest.approx(alone.volume)
+
+
+@pytest.fixture(scope="module")
+def mixed_root(tmp_path_factory):
+  """Two mugs x 6 views, half drawn from each view distribution."""
+  from jaxsc.data import generation, queries
+  from jaxsc.data.dataset import DatasetConfig
+
+  config = DatasetConfig(
+    num_objects=2, views_per_object=6, seed=1, hidden_fraction=0.5,
+    queries=queries.QueryConfig(num_uniform=500, num_surface=0))
+  path = str(tmp_path_factory.mktemp("mixed"))
+  generation.write_dataset(path, config, workers=1, progress=False)
+  return path
+
+
+def test_split_positions_tell_the_view_distributions_apart(mixed_root):
+  from jaxsc.data import dataset as dataset_lib
+
+  dataset = dataset_lib.Dataset(mixed_root)
+  hidden = views.split_positions(mixed_root, "instance", "train", "hidden")
+  uniform = views.split_positions(mixed_root, "instance", "train", "uniform")
+  every = views.split_positions(mixed_root, "instance", "train")
+  np.testing.assert_array_equal(np.sort(np.r_[hidden, uniform]), every)
+  assert len(hidden) and len(uniform)
+  # The stored camera angles show where each view was drawn from.
+  indices = dataset.split("novel_instance", "train")
+  lo, hi = np.deg2rad(dataset.config.hidden_view.azimuth_deg)
+  top = np.deg2rad(dataset.config.hidden_view.elevation_deg[1])
+  outside = {True: 0, False: 0}
+  for positions, drawn in ((hidden, True), (uniform, False)):
+    for i in indices[positions]:
+      obj, j = divmod(int(i), dataset.views_per_object)
+      with dataset._reader(obj) as reader:
+        azimuth = reader["views/handle_azimuth"][j]
+        elevation = reader["views/elevation"][j]
+      outside[drawn] += not (lo <= azimuth <= hi and elevation <= top + 1e-6)
+  # Hidden draws all lie in the hidden range; most uniform ones do not.
+  assert outside[True] == 0 and outside[False] > len(uniform) // 2, outside
+  with pytest.raises(ValueError, match="distribution"):
+    views.split_positions(mixed_root, "instance", "train", "side")

@@ -88,8 +88,8 @@ class DropoutNetLossTest(absltest.TestCase):
     targets = (rng.random((2, 4, 4, 4)) < 0.5).astype(np.float32)
     np.testing.assert_allclose(losses.dropout_net_loss(logits, targets),
                                _np_bce(logits, targets).mean(), rtol=1e-5)
-    with self.assertRaisesRegex(ValueError, r"\(b, r, r, r\)"):
-      losses.dropout_net_loss(jnp.zeros((2, 4)), jnp.zeros((2, 4)))
+    with self.assertRaisesRegex(ValueError, r"\(b, r, r, r\) or \(b, m\)"):
+      losses.dropout_net_loss(jnp.zeros((2, 4, 4)), jnp.zeros((2, 4, 4)))
 
 
 class GaussianTest(absltest.TestCase):
@@ -161,6 +161,16 @@ class VaeLossTest(absltest.TestCase):
     np.testing.assert_allclose(terms["box_nll"], want_box, rtol=1e-5)
     np.testing.assert_allclose(
       loss, self._reconstruction() + want_kl + want_box, rtol=1e-5)
+
+  def test_query_targets_estimate_the_voxel_sum(self):
+    # 5 queries stand for the 27 voxels: their BCE sum is scaled by 27 / 5.
+    logits = self.logits.reshape(2, -1)[:, :5]
+    targets = self.targets.reshape(2, -1)[:, :5]
+    _, terms = losses.vae_loss(logits, targets, self.mean, self.logvar,
+                               voxels_per_target=27 / 5)
+    np.testing.assert_allclose(
+      terms["reconstruction"],
+      27 / 5 * _np_bce(logits, targets).sum(1).mean(), rtol=1e-5)
 
   def test_box_latent_gets_no_gradient(self):
     grad = jax.grad(lambda box: losses.vae_loss(

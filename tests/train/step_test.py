@@ -187,12 +187,38 @@ class TrainStepTest(parameterized.TestCase):
     params_io.save_params(path, flow_config.model, nnx.state(flow))
     return path
 
-  @parameterized.parameters("conv_onet_3plane", "mc_dropout", "vae",
-                            "realnvp")
-  def test_every_method_trains(self, method):
+  def test_query_targets_score_each_query_at_its_voxel(self):
+    config = _config("mc_dropout")
+    batch = _batch(config)
+    model = factory.make_model(config.model, rngs=nnx.Rngs(0))
+    r, h = model.resolution, (1 + model.padding) / 2
+    rng = np.random.default_rng(0)
+    grid = rng.normal(size=(2, r, r, r)).astype(np.float32)
+    logits, targets, scale = step._reconstruction(
+      jnp.asarray(grid), batch, model, "queries")
+    # The voxel of each query, by hand: floor of its cell coordinate.
+    cell = np.clip(np.floor((np.asarray(batch.queries) + h) * r / (2 * h)),
+                   0, r - 1).astype(int)
+    rows = np.arange(2)[:, None]
+    want = grid[rows, cell[..., 0], cell[..., 1], cell[..., 2]]
+    np.testing.assert_allclose(logits, want)
+    np.testing.assert_array_equal(targets, np.asarray(batch.labels) == 1)
+    self.assertAlmostEqual(scale, r ** 3 / config.data.num_queries)
+    # "nearest" keeps the grid and gives it voxel targets.
+    logits, targets, scale = step._reconstruction(
+      jnp.asarray(grid), batch, model, "nearest")
+    self.assertEqual(targets.shape, (2, r, r, r))
+    self.assertEqual(scale, 1.0)
+
+  @parameterized.parameters(
+    ("conv_onet_3plane", "nearest"), ("mc_dropout", "nearest"),
+    ("vae", "nearest"), ("realnvp", "nearest"), ("mc_dropout", "queries"),
+    ("vae", "queries"))
+  def test_every_method_trains(self, method, voxel_targets):
     extra = ({"train.flow_params": self._flow_file()} if method == "vae"
              else {})
-    config = _config(method, **extra)
+    config = _config(method, **extra,
+                     **{"train.voxel_targets": voxel_targets})
     flow = loop.load_flow(config)
     _, _, train_state, train_step, mesh = _setup(config, flow=flow)
     before = jax.device_get(train_state)
