@@ -8,7 +8,8 @@
 #
 # then copy runs/<name>/model_best.{npz,json} to jaxsc/assets/models/<name>.*
 # The VAE needs its box flow first: runs/realnvp trains on one core while
-# the dropout net trains on the other, and the VAE starts when it is done.
+# the dropout net trains on the other, and the VAE starts when it is done
+# (fewer steps, so that both end together: ~55 min on this 2-core CPU).
 #
 # DATA and RUNS (default data/, runs/) say where the datasets and runs go.
 set -euo pipefail
@@ -16,6 +17,7 @@ set -euo pipefail
 DATA=${DATA:-data}
 RUNS=${RUNS:-runs}
 STEPS=${STEPS:-10000}
+VAE_STEPS=${VAE_STEPS:-7000}
 FLOW_STEPS=${FLOW_STEPS:-1500}
 # One thread per run, so that two runs share the two cores evenly.
 SINGLE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -31,7 +33,7 @@ case "${1:-}" in
       --workdir="$RUNS/dropout" "${common[@]}" > "$RUNS/dropout.log" 2>&1 &
     (jaxsc train --config="jaxsc/configs/realnvp.py:size=cpu,steps=$FLOW_STEPS" \
        --workdir="$RUNS/realnvp" "${common[@]}"
-     jaxsc train --config="jaxsc/configs/vae.py:size=cpu,steps=$STEPS" \
+     jaxsc train --config="jaxsc/configs/vae.py:size=cpu,steps=$VAE_STEPS" \
        --workdir="$RUNS/vae" "${common[@]}" \
        --config.train.flow_params="$RUNS/realnvp/model_best.npz") \
       > "$RUNS/vae.log" 2>&1 &

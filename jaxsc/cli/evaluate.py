@@ -155,6 +155,13 @@ def evaluate() -> int:
   names = column_names([s.method for _, s in loaded],
                        [m.name for m, _ in loaded])
   rows, means, columns, intervals, empty = [], {}, {}, {}, {}
+  # One set for every column: each view's true region is labelled once.
+  try:
+    truths = views.make_truths(_DATA.dataset.value, _CHAMFER.value,
+                               _UNCERTAIN_CELLS.value)
+  except DatasetError as err:
+    log(f"error: --dataset: {err}")
+    return 1
   for name, (model, settings) in zip(names, loaded, strict=True):
     if not _DATA.quiet.value:
       log(f"{name}: {model.id}, tau {settings.threshold:.3g}, tau_u "
@@ -174,7 +181,7 @@ def evaluate() -> int:
           max_views=_DATA.max_views.value,
           batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
           seed=_DATA.seed.value, distribution=_DATA.views.value,
-          progress=bar.update)
+          truths=truths, progress=bar.update)
       except DatasetError as err:
         log(f"error: --dataset: {err}")
         return 1

@@ -80,9 +80,13 @@ class UncertainTruth:
     root: the dataset directory.
     cells: grid nodes per object size.
     cache_size: objects whose grid occupancies are kept.
+    region_cache_size: views whose regions are kept, so that several
+      models scored on the same views (`jaxsc evaluate`'s columns) label
+      each view once (a 64^3 region is 256 KiB).
   """
 
-  def __init__(self, root: str, cells: int = 64, cache_size: int = 2):
+  def __init__(self, root: str, cells: int = 64, cache_size: int = 2,
+               region_cache_size: int = 1024):
     if not isinstance(cells, int) or cells < 4:
       raise ValueError(f"cells must be an integer >= 4, got {cells!r}")
     self.root = root
@@ -92,6 +96,8 @@ class UncertainTruth:
     self._sources = dataset_lib.read_manifest(root)["sources"]
     self._cache: collections.OrderedDict = collections.OrderedDict()
     self._cache_size = cache_size
+    self._regions: collections.OrderedDict = collections.OrderedDict()
+    self._region_cache_size = region_cache_size
 
   def _object(self, obj: int):
     """`(shape, renderer, labeller, grid, centre)` of object `obj`."""
@@ -134,7 +140,11 @@ class UncertainTruth:
     Raises:
       DatasetError: if the view cannot be synthesised again exactly.
     """
-    obj, j = divmod(int(view), self._config.views_per_object)
+    view = int(view)
+    if view in self._regions:
+      self._regions.move_to_end(view)
+      return self._regions[view]
+    obj, j = divmod(view, self._config.views_per_object)
     shape, renderer, labeller, grid, centre = self._object(obj)
     seed = generation.object_seeds(self._config, obj)[1][j]
     again = generation.random_view(self._config, shape,
@@ -147,7 +157,11 @@ class UncertainTruth:
         "again as stored (another generator version or mesh file); its "
         "ground-truth uncertain mesh cannot be rebuilt")
     region = labeller.region(again).uncertain
-    return region.reshape((grid.resolution,) * 3), grid, centre
+    found = region.reshape((grid.resolution,) * 3), grid, centre
+    self._regions[view] = found
+    while len(self._regions) > self._region_cache_size:
+      self._regions.popitem(last=False)
+    return found
 
   def net_mesh(self, element: Mapping, padding: float = 1.5
                ) -> trimesh.Trimesh:

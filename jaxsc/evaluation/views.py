@@ -44,6 +44,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -276,6 +277,7 @@ def evaluate_views(model: completion.Model, root: str, *,
                    max_views: int | None = None, batch_size: int = 4,
                    augment: bool = True, seed: int = 0,
                    distribution: str = "all",
+                   truths: Truths | None = None,
                    progress: Callable[[int], None] | None = None
                    ) -> list[dict]:
   """Per-view metrics of a model and method on a dataset split.
@@ -304,6 +306,9 @@ def evaluate_views(model: completion.Model, root: str, *,
     seed: seeds the inputs (with each view's index) and the sampling.
     distribution: only the views drawn from this view distribution
       (`split_positions`).
+    truths: the dataset's ground truths (`make_truths`), shared by the
+      calls that score several models on the same views; default fresh
+      ones.
     progress: called with the number of views done after each batch.
 
   Returns:
@@ -321,9 +326,8 @@ def evaluate_views(model: completion.Model, root: str, *,
                             resolution=resolution, multires=multires,
                             seed=seed,
                             carve=carve)
-  truth = GroundTruth(root) if chamfer else None
-  region_truth = (uncertain_truth.UncertainTruth(root, uncertain_cells)
-                  if chamfer and uncertain_cells else None)
+  if truths is None:
+    truths = make_truths(root, chamfer, uncertain_cells)
   dataset = dataset_lib.Dataset(root)
   config = pipeline_config(model, augment=augment, seed=seed)
   rows = []
@@ -353,7 +357,7 @@ def evaluate_views(model: completion.Model, root: str, *,
       row = _point_row(model, settings, element,
                        regions.occupied[i, :count], uncertain, params or {})
       row.update(_mesh_row(model, settings, grids, i, element,
-                           (truth, region_truth), chamfer_samples, seen))
+                           truths, chamfer_samples, seen))
       row["seconds"] = seconds + time.perf_counter() - clock
       rows.append(row)
     if progress is not None:
@@ -426,7 +430,29 @@ def _point_row(model, settings, element, occupied, uncertain,
           **{k: float(v) for k, v in values.items()}}
 
 
-def _mesh_row(model, settings, grids, i, element, truths, samples,
+class Truths(NamedTuple):
+  """What the meshes of a dataset's views are scored against.
+
+  Attributes:
+    mesh: the objects' solids; None when no mesh is scored.
+    region: the views' true uncertain regions; None without their CD.
+  """
+
+  mesh: GroundTruth | None
+  region: uncertain_truth.UncertainTruth | None
+
+
+def make_truths(root: str, chamfer: bool = True, uncertain_cells: int = 64
+                ) -> Truths:
+  """The ground truths `evaluate_views` needs for its `chamfer` and
+  `uncertain_cells` arguments; share one across models on one dataset."""
+  return Truths(
+    GroundTruth(root) if chamfer else None,
+    uncertain_truth.UncertainTruth(root, uncertain_cells)
+    if chamfer and uncertain_cells else None)
+
+
+def _mesh_row(model, settings, grids, i, element, truths: Truths, samples,
               seen=None) -> dict:
   if grids is None:
     return {"occupied/chamfer_l1": math.nan,

@@ -87,7 +87,25 @@ def test_a_view_that_does_not_synthesise_again_is_refused(
   seeds = uncertain_truth.generation.object_seeds
   monkeypatch.setattr(uncertain_truth.generation, "object_seeds",
                       lambda config, obj: (None, seeds(config, obj + 7)[1]))
+  # A fresh one: the shared one may hold the view's region already.
+  fresh = uncertain_truth.UncertainTruth(truth.root, cells=CELLS)
   with pytest.raises(dataset_lib.DatasetError, match="synthesise again"):
-    truth.canonical_region(int(elements["ok"]["view"]))
+    fresh.canonical_region(int(elements["ok"]["view"]))
   with pytest.raises(ValueError, match="cells"):
     uncertain_truth.UncertainTruth(truth.root, cells=2)
+
+
+def test_each_views_region_is_labelled_once(truth, elements, monkeypatch):
+  view = int(elements["ok"]["view"])
+  first = truth.canonical_region(view)
+  # A second call must not render or label again.
+  monkeypatch.setattr(uncertain_truth.generation, "random_view", None)
+  again = truth.canonical_region(view)
+  assert again[0] is first[0]
+  monkeypatch.undo()
+  small = uncertain_truth.UncertainTruth(truth.root, cells=CELLS,
+                                         region_cache_size=1)
+  small.canonical_region(view)
+  other = int(elements["handle_visible"]["view"])
+  small.canonical_region(other)
+  assert list(small._regions) == [other]
