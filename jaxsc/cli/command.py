@@ -32,6 +32,8 @@ from typing import NoReturn
 from absl import app, flags, logging
 
 HELP_FLAGS = ("-h", "--help", "-help", "--helpshort", "--helpfull")
+# The exit status of a command stopped by SIGINT (128 + 2, as shells).
+INTERRUPTED = 130
 # Defaults of the flags several commands define: one value everywhere, so
 # a flag means the same in each command.
 SEED = 0
@@ -246,7 +248,9 @@ class Command:
           argv: list[str]) -> NoReturn:
     """Parses `argv` (program name first) from the flags' defaults and
     exits with `main`'s status; an `app.UsageError` from `main` is a usage
-    error (exit 2)."""
+    error (exit 2), Ctrl-C (SIGINT) one line `jaxsc CMD: interrupted` and
+    the shell's status 130 instead of a traceback (every write is atomic,
+    so what was written stays whole)."""
 
     def checked(args: list[str]) -> int:
       quiet_libraries()
@@ -254,6 +258,9 @@ class Command:
         return main(args) or 0
       except app.UsageError as err:
         return self.usage_error(err)
+      except KeyboardInterrupt:
+        print(f"{self.program}: interrupted", file=sys.stderr)
+        return INTERRUPTED
 
     self.flags.unparse_flags()
     app.run(checked, argv=argv, flags_parser=self.parse)

@@ -162,3 +162,16 @@ def test_usage_error_in_a_subprocess_prints_no_traceback(tmp_path):
   assert result.returncode == 2
   line = _one_usage_line("train", result.stderr)
   assert "train.batch_size=eight: not an integer" in line
+
+
+def test_ctrl_c_is_one_line_and_status_130(capsys):
+  cmd = command.Command("probe", "probe: a test command.")
+
+  def interrupted(argv):
+    raise KeyboardInterrupt  # as Ctrl-C during a model load
+
+  with pytest.raises(SystemExit) as exit_:
+    cmd.run(interrupted, ["jaxsc probe"])
+  assert exit_.value.code == command.INTERRUPTED == 130
+  err = capsys.readouterr().err
+  assert err.strip() == "jaxsc probe: interrupted" and "Traceback" not in err
