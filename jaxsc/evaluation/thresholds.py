@@ -148,6 +148,11 @@ def sweep_thresholds(scores, labels,
       uncertain[i, j] = _nanmean(iou, axis=0)
   if np.isnan(occupied).all():
     raise ValueError("labels: no view has an occupied point or prediction")
+  return _with_best(taus, taus_u, occupied, uncertain)
+
+
+def _with_best(taus, taus_u, occupied, uncertain) -> ThresholdSweep:
+  """The sweep of these curves, its best pair chosen as the paper does."""
   best = int(np.nanargmax(occupied))
   row = uncertain[best]
   best_u = float(taus_u[np.nanargmax(row)]) if not np.isnan(row).all() else (
@@ -171,6 +176,86 @@ def write_sweep_csv(path, sweep: ThresholdSweep) -> None:
   report.write_csv(path, rows)
 
 
+def read_sweep_csv(path) -> ThresholdSweep:
+  """Reads a sweep back from the CSV `write_sweep_csv` wrote.
+
+  Args:
+    path: the CSV (`jaxsc sweep`'s OUT/sweep.csv).
+
+  Returns:
+    The `ThresholdSweep`, its best pair chosen again from the curves
+    (as `sweep_thresholds` chose it).
+
+  Raises:
+    ValueError: naming the file, if it is not such a CSV (missing
+      columns, values that are not numbers, a grid with holes).
+  """
+  import csv
+
+  path = pathlib.Path(path)
+  columns = ("tau", "tau_u", "occupied_iou", "uncertain_iou")
+  try:
+    with open(path, newline="") as f:
+      reader = csv.DictReader(f)
+      missing = set(columns) - set(reader.fieldnames or ())
+      if missing:
+        raise ValueError(f"{path}: not a sweep CSV, no column(s) "
+                         f"{sorted(missing)}")
+      rows = np.array([[float(r[c]) for c in columns] for r in reader])
+  except (TypeError, ValueError) as err:
+    if str(err).startswith(str(path)):
+      raise
+    raise ValueError(f"{path}: not a sweep CSV ({err})") from None
+  if not len(rows):
+    raise ValueError(f"{path}: the sweep CSV has no rows")
+  taus, i = np.unique(rows[:, 0], return_inverse=True)
+  taus_u, j = np.unique(rows[:, 1], return_inverse=True)
+  pairs = set(zip(i.tolist(), j.tolist(), strict=True))
+  if len(rows) != taus.size * taus_u.size or len(pairs) != len(rows):
+    raise ValueError(f"{path}: the sweep CSV is not a full tau x tau_u grid "
+                     f"({len(rows)} rows for {taus.size} x {taus_u.size})")
+  occupied = np.full(taus.size, np.nan)
+  occupied[i] = rows[:, 2]
+  uncertain = np.full((taus.size, taus_u.size), np.nan)
+  uncertain[i, j] = rows[:, 3]
+  if np.isnan(occupied).all():
+    raise ValueError(f"{path}: no occupied IoU is defined")
+  return _with_best(taus, taus_u, occupied, uncertain)
+
+
+def draw_sweep(ax, sweep: ThresholdSweep, tau: float | None = None,
+               marks=None) -> None:
+  """Draws a sweep's IoU curves on a matplotlib axis.
+
+  Args:
+    ax: the axis.
+    sweep: the sweep.
+    tau: the `tau` whose uncertain row is drawn against `tau_u` (the
+      nearest swept one); default `sweep.best_tau`.
+    marks: `{label: (tau, tau_u)}` chosen pairs, each marked by dotted
+      lines at its thresholds (tau_u NaN: tau only); default the sweep's
+      best pair, unlabelled.
+  """
+  tau = sweep.best_tau if tau is None else float(tau)
+  if marks is None:
+    marks = {"": (sweep.best_tau, sweep.best_tau_u)}
+  ax.plot(sweep.taus, 100 * sweep.occupied_iou, "o-", label="occupied (tau)")
+  row = sweep.uncertain_iou[int(np.argmin(np.abs(sweep.taus - tau)))]
+  ax.plot(sweep.taus_u, 100 * row, "s-", color="tab:red",
+          label=f"uncertain (tau_u, tau={tau:.2f})")
+  for (label, (mark_tau, mark_tau_u)), style in zip(
+      marks.items(), (":", "--", "-."), strict=False):
+    text = f" {label}" if label else ""
+    ax.axvline(mark_tau, color="tab:blue", ls=style,
+               label=f"tau{text} {mark_tau:.3g}" if label else None)
+    if not np.isnan(mark_tau_u):
+      ax.axvline(mark_tau_u, color="tab:red", ls=style,
+                 label=f"tau_u{text} {mark_tau_u:.3g}" if label else None)
+  ax.set_xlabel("threshold")
+  ax.set_ylabel("IoU [%]")
+  ax.legend(fontsize="small")
+
+
 def plot_sweep(path, sweep: ThresholdSweep) -> None:
   """Plots IoU against threshold (PNG, or the format of the suffix).
 
@@ -188,18 +273,7 @@ def plot_sweep(path, sweep: ThresholdSweep) -> None:
 
   fig = Figure(figsize=(5, 3.5), tight_layout=True)
   FigureCanvasAgg(fig)
-  ax = fig.add_subplot()
-  ax.plot(sweep.taus, 100 * sweep.occupied_iou, "o-", label="occupied (tau)")
-  row = sweep.uncertain_iou[int(np.argmin(np.abs(sweep.taus
-                                                  - sweep.best_tau)))]
-  ax.plot(sweep.taus_u, 100 * row, "s-", color="tab:red",
-          label=f"uncertain (tau_u, tau={sweep.best_tau:.2f})")
-  ax.axvline(sweep.best_tau, color="tab:blue", ls=":")
-  if not np.isnan(sweep.best_tau_u):
-    ax.axvline(sweep.best_tau_u, color="tab:red", ls=":")
-  ax.set_xlabel("threshold")
-  ax.set_ylabel("IoU [%]")
-  ax.legend()
+  draw_sweep(fig.add_subplot(), sweep)
   fmt = pathlib.Path(path).suffix.lstrip(".") or "png"
   with atomic.replacing(path) as tmp:
     fig.savefig(tmp, format=fmt)
