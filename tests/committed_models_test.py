@@ -61,6 +61,11 @@ def test_committed_model_prints_what_the_readme_says(block, tmp_path,
   assert got is not None, out[0]
   assert got.group(2) == model_id, "the committed weights changed"
   assert got.group(4, 5) == header.group(4, 5)
+  # Whatever the README says, a committed model completes the demo's mug:
+  # the voxel baselines are capped by their grids (docs/baselines.md).
+  floor = {"mc_dropout": 0.2, "vae": 0.2}.get(
+    model_lib.load_model(name).arch, 0.5)
+  assert all(float(line.split()[1]) >= floor for line in out[2:]), out
   for line in out[2:]:
     view, *values = line.split()
     expected = rows[view]

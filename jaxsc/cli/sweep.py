@@ -176,7 +176,7 @@ def sweep() -> int:
   # in committed model files.
   tuned_on = {"dataset": _DATA.dataset.value,
               "protocol": protocol, "split": _DATA.split.value,
-              "views": _DATA.views.value}
+              "view_distribution": _DATA.views.value}
   atomic.write_text(out / "sweep.json", json.dumps(
     {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
   tau, tau_u = result.best

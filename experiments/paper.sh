@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# The paper's experiments on the committed models (docs/paper_results.md):
+#
+#   bash experiments/default_models.sh data    # the datasets, if not there
+#   bash experiments/paper.sh eval      # both view distributions, ~35 min
+#   bash experiments/paper.sh tables    # docs/paper/tables.{md,json}
+#   bash experiments/paper.sh figures   # docs/paper/*.png
+#
+# The four methods are the committed models by name (trinary, binary with
+# the gradient rule, dropout, vae), each at its IoU-tuned thresholds; the
+# baselines are trained and tuned by experiments/baselines.sh. Novel
+# instances (the test objects) are evaluated twice: on test views drawn
+# from the uniform view distribution (the paper's) and on all test views
+# (ours: half from the side opposite the handle). The novel-view protocol
+# needs models trained on its split, which we have not trained
+# (docs/paper_results.md).
+#
+# DATA and RUNS (default data/, runs/) say where the datasets and runs go.
+set -euo pipefail
+
+DATA=${DATA:-data}
+RUNS=${RUNS:-runs}
+OUT=${OUT:-docs/paper}
+SINGLE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+TCMALLOC=/usr/lib/x86_64-linux-gnu/libtcmalloc_minimal.so.4
+if [ -e "$TCMALLOC" ]; then export LD_PRELOAD="$TCMALLOC${LD_PRELOAD:+:$LD_PRELOAD}"; fi
+models=(--model=trinary --method=trinary --model=binary --method=gradient
+        --model=dropout --method=dropout --model=vae --method=vae)
+
+case "${1:-}" in
+  eval)
+    # One core each. --uncertain_cells=32: the true region's mesh is
+    # rebuilt per view (~12 s on this CPU at 32 nodes per object size).
+    common=("${models[@]}" --dataset="$DATA/vessels" --protocol=instance
+            --split=test --operating_point=iou --uncertain_cells=32 --quiet)
+    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=uniform \
+      --max_views="${UNIFORM_VIEWS:-120}" \
+      --output="$RUNS/paper/instance_uniform" \
+      > "$RUNS/paper_instance_uniform.log" 2>&1 &
+    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=all \
+      --max_views="${ALL_VIEWS:-160}" --output="$RUNS/paper/instance_ours" \
+      > "$RUNS/paper_instance_ours.log" 2>&1 &
+    wait
+    ;;
+  tables)
+    python experiments/paper_tables.py \
+      --eval=instance_uniform="$RUNS/paper/instance_uniform" \
+      --eval=instance_ours="$RUNS/paper/instance_ours" \
+      --output="$OUT/tables.md"
+    ;;
+  figures)
+    # The sweeps are the tuning runs (default_models.sh / baselines.sh tune).
+    python experiments/paper_figures.py sweeps \
+      --sweep=trinary="$RUNS/sweep_trinary" \
+      --sweep=gradient="$RUNS/sweep_binary" \
+      --sweep=dropout="$RUNS/sweep_dropout" --sweep=vae="$RUNS/sweep_vae" \
+      --output="$OUT"
+    for figure in slice qualitative; do
+      python experiments/paper_figures.py "$figure" "${models[@]}" \
+        --dataset="$DATA/vessels" --protocol=instance --split=test \
+        --operating_point=iou --output="$OUT"
+    done
+    ;;
+  *)
+    echo "usage: $0 eval|tables|figures" >&2
+    exit 2
+    ;;
+esac
