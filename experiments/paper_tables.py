@@ -114,22 +114,27 @@ def _cell(figure: dict | None) -> str:
 
 def _better(a: dict | None, b: dict | None, higher: bool
             ) -> tuple[bool, bool] | None:
-  """`(a beats b, their intervals do not overlap)`, None if unknown."""
+  """`(a beats b, their intervals do not overlap)`, None if unknown; apart
+  intervals make a win, or a loss, clear."""
   if a is None or b is None:
     return None
   beats = a["mean"] > b["mean"] if higher else a["mean"] < b["mean"]
   apart = None not in (a["lo"], b["lo"]) and (
-    a["lo"] > b["hi"] if higher else a["hi"] < b["lo"])
+    a["lo"] > b["hi"] or a["hi"] < b["lo"])
   return beats, bool(apart)
 
 
 def _all_beat(figures: dict, winners, losers, key: str, higher: bool):
-  """Whether every winner beats every loser on `key`, and clearly so."""
+  """Whether every winner beats every loser on `key`, and whether that is
+  clear: every pair's intervals apart if it holds, those of a pair that
+  breaks it if not."""
   results = [_better(figures[w].get(key), figures[o].get(key), higher)
              for w in winners for o in losers]
   if not results or None in results:
     return None
-  return all(r[0] for r in results), all(r[1] for r in results)
+  if all(r[0] for r in results):
+    return True, all(r[1] for r in results)
+  return False, any(r[1] for r in results if not r[0])
 
 
 def claims(figures: dict[str, dict]) -> list[dict]:

@@ -1,0 +1,88 @@
+"""experiments/paper_tables.py: the claims it checks and the tables it
+writes, on hand-made evaluation summaries."""
+
+import importlib.util
+import json
+import pathlib
+import sys
+
+import pytest
+
+_SCRIPT = (pathlib.Path(__file__).resolve().parents[2] / "experiments"
+           / "paper_tables.py")
+
+
+@pytest.fixture(scope="module")
+def tables():
+  spec = importlib.util.spec_from_file_location("paper_tables", _SCRIPT)
+  module = importlib.util.module_from_spec(spec)
+  sys.modules.setdefault(spec.name, module)
+  spec.loader.exec_module(module)
+  return sys.modules[spec.name]
+
+
+def _interval(mean, half=0.01, views=10):
+  return {"mean": mean, "lo": mean - half, "hi": mean + half,
+          "views": views}
+
+
+def _summary(occupied, uncertain, half=0.01):
+  """Four columns with the given occupied and uncertain IoUs."""
+  columns = {}
+  for method, occ, unc in zip(("trinary", "gradient", "dropout", "vae"),
+                              occupied, uncertain, strict=True):
+    columns[method] = {
+      "threshold": 0.5, "uncertain_threshold": 0.5, "operating_point": "iou",
+      "intervals": {"occupied/iou": _interval(occ, half),
+                    "uncertain/iou": _interval(unc, half),
+                    "ignored/gcr": _interval(0.3), "considered/gcr":
+                    _interval(0.2)},
+      "empty_predictions": {"views": 10, "uncertain_mesh": 1}}
+  return {"info": {"protocol": "novel_instance", "split": "test",
+                   "views": "10 of 10", "dataset": "d", "inputs": "clean",
+                   "mesh grid": "64^3", "chamfer": "off"},
+          "columns": columns}
+
+
+def _claims(tables, tmp_path, summary):
+  (tmp_path / "summary.json").write_text(json.dumps(summary))
+  _, figures = tables.load(tmp_path)
+  return {c["claim"]: c for c in tables.claims(figures)}
+
+
+def test_orderings_as_the_paper_hold_clearly(tables, tmp_path):
+  claims = _claims(tables, tmp_path, _summary(
+    (0.70, 0.71, 0.50, 0.55), (0.20, 0.07, 0.05, 0.04)))
+  best = claims["trinary segments the uncertain region best (IoU)"]
+  assert best["holds"] and best["clear"]
+  assert claims["the VAE beats dropout on occupied IoU"]["holds"]
+  similar = [c for name, c in claims.items() if "similar" in name]
+  assert similar[0]["holds"]
+  # Figures the summary lacks are not claimed either way.
+  cd = claims["trinary's uncertain mesh is closest (CD-L1)"]
+  assert cd["holds"] is None
+
+
+def test_a_broken_ordering_fails_and_overlap_is_reported(tables, tmp_path):
+  # VAE below dropout by far: fails clearly; gradient vs dropout on
+  # uncertain IoU within the intervals: holds, not clearly.
+  claims = _claims(tables, tmp_path, _summary(
+    (0.60, 0.65, 0.40, 0.30), (0.06, 0.011, 0.010, 0.005), half=0.005))
+  vae = claims["the VAE beats dropout on occupied IoU"]
+  assert vae["holds"] is False and vae["clear"]
+  both = claims["both proposed methods beat both baselines on uncertain IoU"]
+  assert both["holds"] and not both["clear"]
+  similar = [c for name, c in claims.items() if "similar" in name]
+  assert similar[0]["holds"] is False  # 5 points apart
+
+
+def test_the_table_sets_the_papers_numbers_beside_ours(tables, tmp_path):
+  summary = _summary((0.70, 0.71, 0.50, 0.55), (0.20, 0.07, 0.05, 0.04))
+  (tmp_path / "summary.json").write_text(json.dumps(summary))
+  loaded, figures = tables.load(tmp_path)
+  text = tables.table_markdown("instance_x", loaded, figures)
+  row = next(line for line in text.splitlines()
+             if line.startswith("| occupied IoU"))
+  assert "70.00 [69.00, 71.00] (10)" in row and "69.24 / 69.94" in row
+  with pytest.raises(SystemExit, match="does not exist"):
+    tables.load(tmp_path / "missing")
