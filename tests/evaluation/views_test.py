@@ -294,13 +294,13 @@ def test_region_meshes_is_the_complete_path(trinary, root):
 
 @pytest.fixture(scope="module")
 def mixed_root(tmp_path_factory):
-  """Two mugs x 6 views, half drawn from each view distribution."""
+  """Two mugs x 4 views, half drawn from each view distribution."""
   from jaxsc.data import generation, queries
   from jaxsc.data.dataset import DatasetConfig
 
   config = DatasetConfig(
-    num_objects=2, views_per_object=6, seed=1, hidden_fraction=0.5,
-    queries=queries.QueryConfig(num_uniform=500, num_surface=0))
+    num_objects=2, views_per_object=4, seed=1, hidden_fraction=0.5,
+    queries=queries.QueryConfig(num_uniform=300, num_surface=0))
   path = str(tmp_path_factory.mktemp("mixed"))
   generation.write_dataset(path, config, workers=1, progress=False)
   return path

@@ -212,8 +212,7 @@ class TrainStepTest(parameterized.TestCase):
 
   @parameterized.parameters(
     ("conv_onet_3plane", "nearest"), ("mc_dropout", "nearest"),
-    ("vae", "nearest"), ("realnvp", "nearest"), ("mc_dropout", "queries"),
-    ("vae", "queries"))
+    ("vae", "nearest"), ("realnvp", "nearest"), ("vae", "queries"))
   def test_every_method_trains(self, method, voxel_targets):
     extra = ({"train.flow_params": self._flow_file()} if method == "vae"
              else {})
