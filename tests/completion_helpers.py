@@ -103,3 +103,22 @@ def run_command(run, program: str, *args) -> int:
   except SystemExit as exit_:
     return exit_.code
   raise AssertionError(f"{program} did not exit")
+
+
+def experiment_module(name: str):
+  """The script `experiments/<name>.py` imported as a module `name`.
+
+  Registered in `sys.modules` first, as a dataclass looks its module up
+  while it is defined.
+  """
+  import importlib.util
+  import pathlib
+  import sys
+
+  script = (pathlib.Path(__file__).resolve().parents[1] / "experiments"
+            / f"{name}.py")
+  spec = importlib.util.spec_from_file_location(name, script)
+  module = importlib.util.module_from_spec(spec)
+  sys.modules.setdefault(name, module)
+  spec.loader.exec_module(module)
+  return sys.modules[name]

@@ -50,6 +50,24 @@ def get_config(arg=None):
   return config
 
 
+def apply_baseline_size(config: ml_collections.ConfigDict, size: str,
+                        cpu_sizes: dict, steps: int) -> None:
+  """A voxel baseline's `:size=`: "paper" leaves `config` as it is; "cpu"
+  sets the CPU widths `cpu_sizes`, AdamW 5e-4, query voxel targets and the
+  vessel recipe over `steps` (dropout.py, vae.py).
+
+  Raises:
+    ValueError: for another size.
+  """
+  if size == "cpu":
+    config.model.sizes = ml_collections.ConfigDict(cpu_sizes)
+    config.train.learning_rate = 5e-4
+    config.train.voxel_targets = "queries"
+    apply_recipe(config, "cosine", steps)
+  elif size != "paper":
+    raise ValueError(f"size must be paper or cpu, got {size!r}")
+
+
 def apply_recipe(config: ml_collections.ConfigDict, schedule: str,
                  steps: int) -> None:
   """The default models' data and loop settings, set on `config` in place.

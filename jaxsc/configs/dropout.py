@@ -20,8 +20,6 @@ models (batch 8, novel instance), AdamW 5e-4 on a cosine schedule over
 `:steps=N` (default 10,000), and `voxel_targets = "queries"`.
 """
 
-import ml_collections
-
 from jaxsc.configs import cpu_vessels, default
 
 # The widths of the CPU-sized variant (`:size=cpu`).
@@ -35,11 +33,5 @@ def get_config(arg=None):
   config.model.arch = "mc_dropout"
   config.data.num_queries = 4096
   config.train.learning_rate = 1e-3
-  if args.size == "cpu":
-    config.model.sizes = ml_collections.ConfigDict(CPU_SIZES)
-    config.train.learning_rate = 5e-4
-    config.train.voxel_targets = "queries"
-    cpu_vessels.apply_recipe(config, "cosine", args.steps)
-  elif args.size != "paper":
-    raise ValueError(f"size must be paper or cpu, got {args.size!r}")
+  cpu_vessels.apply_baseline_size(config, args.size, CPU_SIZES, args.steps)
   return config

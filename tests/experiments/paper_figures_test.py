@@ -1,28 +1,19 @@
 """experiments/paper_figures.py draws each figure from real inputs."""
 
-import importlib.util
 import json
 import pathlib
-import sys
 
+import completion_helpers
 import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
 from jaxsc.evaluation import thresholds
 
-_SCRIPT = (pathlib.Path(__file__).parents[2] / "experiments"
-           / "paper_figures.py")
-
 
 @pytest.fixture(scope="module")
 def figures():
-  spec = importlib.util.spec_from_file_location("paper_figures", _SCRIPT)
-  module = importlib.util.module_from_spec(spec)
-  # Registered, as a dataclass looks its module up while it is defined.
-  sys.modules.setdefault(spec.name, module)
-  spec.loader.exec_module(module)
-  return sys.modules[spec.name]
+  return completion_helpers.experiment_module("paper_figures")
 
 
 @pytest.fixture(scope="module")

@@ -1,24 +1,15 @@
 """experiments/paper_tables.py: the claims it checks and the tables it
 writes, on hand-made evaluation summaries."""
 
-import importlib.util
 import json
-import pathlib
-import sys
 
+import completion_helpers
 import pytest
-
-_SCRIPT = (pathlib.Path(__file__).resolve().parents[2] / "experiments"
-           / "paper_tables.py")
 
 
 @pytest.fixture(scope="module")
 def tables():
-  spec = importlib.util.spec_from_file_location("paper_tables", _SCRIPT)
-  module = importlib.util.module_from_spec(spec)
-  sys.modules.setdefault(spec.name, module)
-  spec.loader.exec_module(module)
-  return sys.modules[spec.name]
+  return completion_helpers.experiment_module("paper_tables")
 
 
 def _interval(mean, half=0.01, views=10):
