@@ -19,7 +19,7 @@ import fcntl
 import os
 import pathlib
 import secrets
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 # Held by the one process that writes a folder (`exclusive`).
 LOCK_FILE = ".lock"
@@ -142,12 +142,14 @@ def replacing_folder(path: str | os.PathLike) -> Iterator[pathlib.Path]:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def remove_stale_folders(parent: str | os.PathLike) -> None:
+def remove_stale_folders(parent: str | os.PathLike,
+                         names: Sequence[str] | None = None) -> None:
   """Deletes the temporary folders `replacing_folder` left in `parent`
   when its process was killed (`.<name>.<random>.tmpdir` / `.old`).
 
   Only for a folder one process writes at a time: a concurrent writer's
-  temporary folder looks the same.
+  temporary folder looks the same. Where several processes share `parent`,
+  each passes the `names` it alone writes, and only their folders go.
   """
   import re
   import shutil
@@ -157,8 +159,12 @@ def remove_stale_folders(parent: str | os.PathLike) -> None:
     return
   pattern = re.compile(
     rf"\..+\.[0-9a-f]{{{2 * _RANDOM_BYTES}}}\.(tmpdir|old)")
+  mine = None if names is None else set(names)
   for path in parent.iterdir():
-    if path.is_dir() and pattern.fullmatch(path.name):
+    match = pattern.fullmatch(path.name)
+    if not (path.is_dir() and match):
+      continue
+    if mine is None or path.name[1:].rsplit(".", 2)[0] in mine:
       shutil.rmtree(path, ignore_errors=True)
 
 
@@ -167,8 +173,13 @@ class FolderBusy(RuntimeError):
 
 
 @contextlib.contextmanager
-def exclusive(folder: str | os.PathLike) -> Iterator[None]:
+def exclusive(folder: str | os.PathLike, member: int | None = None
+              ) -> Iterator[None]:
   """Holds `folder/.lock` so that one writer at a time works in `folder`.
+
+  The members of one multi-process run (`member`: the process index) share
+  `.lock` and each holds its own `.lock.<member>`: they exclude any other
+  run, and a second process started with the same index.
 
   Two writers on one folder would delete each other's temporary files
   (`remove_stale_folders`, the dataset's `*.tmp` clean-up) and write the
@@ -181,11 +192,25 @@ def exclusive(folder: str | os.PathLike) -> Iterator[None]:
     FolderBusy: if another open file (another process) holds the lock; its
       message names the lock file.
   """
-  path = os.path.join(folder, LOCK_FILE)
+  with contextlib.ExitStack() as stack:
+    if member is None:
+      stack.enter_context(_flocked(os.path.join(folder, LOCK_FILE),
+                                   fcntl.LOCK_EX))
+    else:
+      stack.enter_context(_flocked(os.path.join(folder, LOCK_FILE),
+                                   fcntl.LOCK_SH))
+      stack.enter_context(_flocked(
+        os.path.join(folder, f"{LOCK_FILE}.{member}"), fcntl.LOCK_EX))
+    yield
+
+
+@contextlib.contextmanager
+def _flocked(path: str, kind: int) -> Iterator[None]:
+  """Holds an `flock` of `kind` on `path` (created if missing)."""
   fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
   try:
     try:
-      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+      fcntl.flock(fd, kind | fcntl.LOCK_NB)
     except BlockingIOError:
       raise FolderBusy(f"another process holds {path}") from None
     yield

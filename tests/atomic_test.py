@@ -100,3 +100,26 @@ def test_one_process_at_a_time_holds_a_folder(tmp_path):
     holder.wait()
   with atomic.exclusive(tmp_path):
     assert (tmp_path / atomic.LOCK_FILE).exists()
+
+
+def test_members_of_one_run_share_a_folder_and_exclude_others(tmp_path):
+  # flock conflicts between two open files, even in one process.
+  with atomic.exclusive(tmp_path, member=0):
+    with atomic.exclusive(tmp_path, member=1):
+      with pytest.raises(atomic.FolderBusy, match=r"\.lock\.1"):
+        with atomic.exclusive(tmp_path, member=1):
+          pass
+    with pytest.raises(atomic.FolderBusy, match=r"\.lock$"):
+      with atomic.exclusive(tmp_path):
+        pass
+  with atomic.exclusive(tmp_path):
+    with pytest.raises(atomic.FolderBusy, match=r"\.lock$"):
+      with atomic.exclusive(tmp_path, member=0):
+        pass
+
+
+def test_a_member_removes_only_its_own_stale_folders(tmp_path):
+  for name in ("a", "b.v2"):
+    (tmp_path / f".{name}.0123456789ab.tmpdir").mkdir()
+  atomic.remove_stale_folders(tmp_path, names=["b.v2", "c"])
+  assert [p.name for p in tmp_path.iterdir()] == [".a.0123456789ab.tmpdir"]

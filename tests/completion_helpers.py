@@ -122,3 +122,37 @@ def experiment_module(name: str):
   sys.modules.setdefault(name, module)
   spec.loader.exec_module(module)
   return sys.modules[name]
+
+
+def run_processes(commands: list[list[str]], timeout: float = 480
+                  ) -> list:
+  """Runs `commands` at once (a job's processes, and any reference run
+  beside them) on CPU; returns their `CompletedProcess`es. The first
+  command's `{port}` becomes a free localhost port in all of them."""
+  import os
+  import socket
+  import subprocess
+
+  with socket.socket() as s:
+    s.bind(("localhost", 0))
+    port = s.getsockname()[1]
+  # One thread each: the processes share the machine's cores; a few
+  # steps of small programs compile faster than they run.
+  env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE="off",
+             JAX_DISABLE_MOST_OPTIMIZATIONS="1",
+             XLA_FLAGS="--xla_cpu_multi_thread_eigen=false "
+                       "intra_op_parallelism_threads=1")
+  procs = [subprocess.Popen([arg.replace("{port}", str(port)) for arg in cmd],
+                            env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+           for cmd in commands]
+  done = []
+  try:
+    for proc in procs:
+      out, err = proc.communicate(timeout=timeout)
+      done.append(subprocess.CompletedProcess(proc.args, proc.returncode,
+                                              out, err))
+  finally:
+    for proc in procs:
+      proc.kill()
+  return done

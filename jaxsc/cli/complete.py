@@ -37,6 +37,16 @@ in DIR is changed, symlinks out of DIR are ignored; Ctrl-C or SIGTERM
 stops it (exit 0). It completes one view at a time unless --batch_size is
 given.
 
+A batch run also writes OUT/summary.json: each input, its folder name and
+what became of it (done, failed with why, skipped). --manifest FILE reads
+the inputs from a text file, one path per line (relative to the file;
+blank lines and # comments skipped). Several processes share one run:
+start each with the same INPUTs, --num_processes and --coordinator_address
+and its own --process_id (or --scheduler under SLURM or Open MPI); each
+completes every --num_processes-th input into OUT, and process 0 writes
+the merged summary.json, the same as one process would
+(docs/distributed.md).
+
 Exit status: 0 if every input completed, 1 if any failed (the others still
 run), 2 for a usage error.
 """
@@ -50,7 +60,7 @@ import time
 from absl import app
 
 from jaxsc import atomic
-from jaxsc.cli import command, complete_inputs
+from jaxsc.cli import command, complete_inputs, processes
 from jaxsc.completion import methods
 
 # Flags that take several numbers: `--intrinsics 1 2 3 4`.
@@ -122,6 +132,11 @@ _WATCH = _define("string", "watch", None,
                  "complete every capture in this folder and each one that "
                  "arrives later, until Ctrl-C or SIGTERM (instead of "
                  "INPUTs)")
+_MANIFEST = _define("string", "manifest", None,
+                    "a text file listing inputs, one path per line "
+                    "(relative to the file), after any INPUTs")
+PROCESSES = processes.define_flags(COMMAND)
+SUMMARY = "summary.json"
 # A new file waits two polls (its size must hold still once): 0.1 s keeps
 # that wait at 0.2 s at most, beside the view's own time.
 _WATCH_INTERVAL = _define("float", "watch_interval", 0.1,
@@ -154,7 +169,25 @@ class _Log:
       print(text)
 
 
-def _captures(paths, names, log, counts):
+class Tally:
+  """What became of each input of a run, by its output folder's name."""
+
+  def __init__(self):
+    self.status: dict[str, str] = {}
+    self.errors: dict[str, str] = {}
+
+  def add(self, name: str, status: str, error: str | None = None) -> None:
+    """Records `status` ("done", "failed" or "skipped") of input `name`."""
+    self.status[name] = status
+    if error is not None:
+      self.errors[name] = error
+
+  def count(self, status: str) -> int:
+    """How many inputs ended as `status`."""
+    return sum(value == status for value in self.status.values())
+
+
+def _captures(paths, names, log, tally):
   """Loads the inputs one by one (a batch ahead of the model, no more),
   reporting bad ones and skipping complete outputs; yields
   `(name, load seconds, capture)`."""
@@ -168,7 +201,7 @@ def _captures(paths, names, log, counts):
     if _SKIP.value and result_lib.is_complete(out / name, _formats(),
                                               _PREVIEW.value,
                                               _GRASPS.value > 0):
-      counts["skipped"] += 1
+      tally.add(name, "skipped")
       continue
     start = time.perf_counter()
     try:
@@ -176,7 +209,7 @@ def _captures(paths, names, log, counts):
                 else capture.load_capture(path, **load_kwargs))
     except InputError as err:
       log.error(str(err))
-      counts["failed"] += 1
+      tally.add(name, "failed", str(err))
       continue
     yield name, time.perf_counter() - start, loaded
 
@@ -212,13 +245,13 @@ def _formats() -> tuple[str, ...]:
     raise app.UsageError(f"--formats: {err}") from None
 
 
-def _save(result, name: str, seconds: float, log) -> bool:
-  """Writes one result folder; False (after saying why) if it failed."""
+def _save(result, name: str, seconds: float, log) -> str | None:
+  """Writes one result folder; None, or why it failed (also logged)."""
   from jaxsc.io.errors import InputError
 
   if isinstance(result, InputError):
     log.error(str(result))
-    return False
+    return str(result)
   result.timings["load"] = seconds
   for text in result.warnings:
     log.warning(result.source, text)
@@ -234,14 +267,15 @@ def _save(result, name: str, seconds: float, log) -> bool:
     result.save(folder, preview=_PREVIEW.value, formats=_formats(),
                 grasps=grasps)
   except OSError as err:
-    log.error(f"{result.source}: cannot write {folder} ({err})")
-    return False
+    why = f"{result.source}: cannot write {folder} ({err})"
+    log.error(why)
+    return why
   volumes = result.volumes
   log.info(f"{result.source}: occupied {volumes['occupied']:.4g} "
            f"{result.units}^3, uncertain {volumes['uncertain']:.4g} "
            f"{result.units}^3{planned} -> {folder}/ "
            f"({time.perf_counter() - start:.1f} s to write)")
-  return True
+  return None
 
 
 def complete_files(args: list[str]) -> int:
@@ -250,11 +284,19 @@ def complete_files(args: list[str]) -> int:
   if watching and (args or not pathlib.Path(_WATCH.value).is_dir()):
     raise app.UsageError(f"--watch {_WATCH.value}: " + (
       "give INPUTs or --watch, not both" if args else "no such folder"))
+  if watching and _MANIFEST.value is not None:
+    raise app.UsageError("--manifest lists inputs; --watch waits for them: "
+                         "give one")
+  args = args + complete_inputs.read_manifest(_MANIFEST.value)
   if not args and not watching:
     raise app.UsageError("give at least one INPUT (file or directory)")
   if watching and _VIEW.value:
     raise app.UsageError("--view shows one finished result; with --watch, "
                          "run `jaxsc view OUT/<name>` beside it")
+  several = PROCESSES.num_processes.value > 1 or PROCESSES.scheduler.value
+  if several and (watching or _VIEW.value):
+    raise app.UsageError("--watch and --view run in one process; leave out "
+                         "--num_processes and --scheduler")
   from jaxsc.io import capture
   from jaxsc.io.errors import InputError
 
@@ -273,6 +315,7 @@ def complete_files(args: list[str]) -> int:
   unit_scale = capture.UNITS[INPUTS.units.value]
   kwargs = _settings_kwargs(complete_inputs.cleanup(INPUTS, unit_scale))
   _formats()  # a usage error before the model loads
+  processes.initialize(PROCESSES)
   model = _load_model(log)
   if model is None:
     return 1
@@ -288,8 +331,11 @@ def complete_files(args: list[str]) -> int:
   except OSError as err:
     log.error(f"--output {_OUTPUT.value}: cannot create it ({err})")
     return 1
+  import jax
+
+  member = jax.process_index() if several else None
   try:
-    with atomic.exclusive(_OUTPUT.value):
+    with atomic.exclusive(_OUTPUT.value, member=member):
       if watching:
         return _watch_locked(model, kwargs, log)
       status = _complete_locked(model, paths, kwargs, log)
@@ -322,33 +368,62 @@ def _view(names: list[str], status: int) -> int:
 
 
 def _complete_locked(model, paths, kwargs, log) -> int:
-  """`complete_files`' work, with the output folder's lock held."""
-  # A killed run's temporary folders: only this run writes the folder.
-  atomic.remove_stale_folders(_OUTPUT.value)
-  log.info(f"completing {len(paths)} input(s) with {model.id} "
+  """`complete_files`' work, with this process's output lock held."""
+  import jax
+
+  index, count = jax.process_index(), jax.process_count()
+  names = complete_inputs.output_names(paths)
+  mine = processes.share(list(zip(paths, names, strict=True)), index, count)
+  # A killed run's temporary folders of this process's inputs: no other
+  # writer has these names.
+  atomic.remove_stale_folders(_OUTPUT.value, names=[n for _, n in mine])
+  where = f" (process {index} of {count})" if count > 1 else ""
+  log.info(f"completing {len(mine)} input(s){where} with {model.id} "
            f"({kwargs['method'] or model.default_method})")
-  counts = {"failed": 0, "skipped": 0, "done": 0}
+  tally = Tally()
   from tqdm import tqdm
 
-  with tqdm(total=len(paths), unit="view", file=sys.stderr,
-            disable=log.quiet or len(paths) < 2) as bar:
-    complete_paths(model, paths, complete_inputs.output_names(paths), kwargs,
-                   log, counts, _BATCH_SIZE.value, lambda: bar.update(1))
-  skipped = (f", {counts['skipped']} skipped (complete output there)"
-             if counts["skipped"] else "")
-  log.info(f"done: {counts['done']} of {len(paths)} input(s) "
+  with tqdm(total=len(mine), unit="view", file=sys.stderr,
+            disable=log.quiet or len(mine) < 2) as bar:
+    complete_paths(model, [p for p, _ in mine], [n for _, n in mine],
+                   kwargs, log, tally, _BATCH_SIZE.value,
+                   lambda: bar.update(1))
+  failed = _write_summary(paths, names, tally, index, count)
+  skipped = (f", {tally.count('skipped')} skipped (complete output there)"
+             if tally.count("skipped") else "")
+  log.info(f"done: {tally.count('done')} of {len(mine)} input(s) "
            f"completed{skipped}")
-  return 0 if counts["failed"] == 0 else 1
+  return 0 if tally.count("failed") == 0 and not failed else 1
 
 
-def complete_paths(model, paths, names, kwargs, log, counts, batch_size,
-                   progress=None) -> None:
+def _write_summary(paths, names, tally: Tally, index: int, count: int
+                   ) -> bool:
+  """Writes OUT/summary.json (process 0, once every process has written
+  its part); True if an input of any process failed, so that every
+  process of a job exits as one process would."""
+  from jaxsc.cli import summary
+
+  out = pathlib.Path(_OUTPUT.value)
+  merged = summary.Part(status=tally.status, errors=tally.errors)
+  if count > 1:
+    summary.write_part(out, index, merged)
+    processes.barrier("jaxsc complete: parts written")
+    merged = summary.read_parts(out, count)
+    processes.barrier("jaxsc complete: parts read")
+  if index == 0:
+    summary.write(out / SUMMARY, paths, names, merged, processes=count)
+    summary.remove_parts(out, count if count > 1 else 0)
+  return any(value == "failed" for value in merged.status.values())
+
+
+def complete_paths(model, paths, names, kwargs, log, tally: Tally,
+                   batch_size, progress=None) -> None:
   """Completes input files into OUT/<name>/ (a batch run, or a --watch
-  arrival), counting "done", "failed" and "skipped" views in `counts`."""
+  arrival), recording each view's fate in `tally`."""
   loaded = []  # (name, seconds) of each capture handed to the model
 
   def inputs():
-    for name, seconds, item in _captures(paths, names, log, counts):
+    for name, seconds, item in _captures(paths, names, log, tally):
       loaded.append((name, seconds))
       yield item
 
@@ -357,7 +432,8 @@ def complete_paths(model, paths, names, kwargs, log, counts, batch_size,
   for index, result in model.iter_complete(
       inputs(), batch_size=batch_size, return_errors=True, **kwargs):
     name, seconds = loaded[index]
-    counts["done" if _save(result, name, seconds, log) else "failed"] += 1
+    error = _save(result, name, seconds, log)
+    tally.add(name, "done" if error is None else "failed", error)
     if progress is not None:
       progress()
 
@@ -369,8 +445,7 @@ def _watch_locked(model, kwargs, log) -> int:
   from jaxsc.completion import result as result_lib
 
   atomic.remove_stale_folders(_OUTPUT.value)
-  out, counts = pathlib.Path(_OUTPUT.value), {"failed": 0, "skipped": 0,
-                                             "done": 0}
+  out, tally = pathlib.Path(_OUTPUT.value), Tally()
   # One view at a time by default: a lone arrival padded to a batch
   # would cost a batch's time.
   batch_size = _BATCH_SIZE.value if _BATCH_SIZE.present else 1
@@ -379,7 +454,7 @@ def _watch_locked(model, kwargs, log) -> int:
   return watch.watch(
     _WATCH.value, lambda items: complete_paths(
       model, [path for path, _ in items], [name for _, name in items],
-      kwargs, log, counts, batch_size),
+      kwargs, log, tally, batch_size),
     is_done=lambda name: result_lib.is_complete(
       out / name, _formats(), _PREVIEW.value, _GRASPS.value > 0),
     needs_sidecar=INPUTS.intrinsics.value is None,

@@ -140,6 +140,26 @@ def split_values(text: str | None) -> list[str] | None:
   return parts if all(command.is_number(p) for p in parts) else [text]
 
 
+def read_manifest(path: str | None) -> list[str]:
+  """The inputs a manifest file lists (none for None): one path per line,
+  relative to the manifest's folder unless absolute; blank lines and
+  `#` comments skipped.
+
+  Raises:
+    app.UsageError: naming the file if it cannot be read.
+  """
+  if path is None:
+    return []
+  manifest = pathlib.Path(path)
+  try:
+    lines = manifest.read_text(encoding="utf-8").splitlines()
+  except (OSError, UnicodeDecodeError) as err:
+    raise app.UsageError(f"--manifest {path}: cannot read it ({err})"
+                         ) from None
+  entries = [line.split("#", 1)[0].strip() for line in lines]
+  return [str(manifest.parent / entry) for entry in entries if entry]
+
+
 def expand_inputs(args: list[str], flags: InputFlags,
                   notes: list[str] | None = None) -> list[pathlib.Path]:
   """Input paths, each directory replaced by its input files (sorted).

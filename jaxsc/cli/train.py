@@ -13,9 +13,11 @@ or a config file, with an optional argument for its `get_config`.
 tuple as `1,2,3`); an unknown key or a value of the wrong type is a usage
 error. A workdir that holds a checkpoint is resumed; it ends up with
 checkpoints/, metrics.jsonl, tensorboard/, model_best.npz and
-model_last.npz. For several hosts, start one process per host with the
-same `--coordinator_address` and `--num_processes` and its own
-`--process_id`.
+model_last.npz. For several hosts (or GPUs), start one process per host
+with the same `--coordinator_address` and `--num_processes` and its own
+`--process_id`, or `--scheduler` under SLURM or Open MPI: each reads only
+its share of every global batch, and the run equals one process with the
+same `--config.train.batch_size` (docs/distributed.md).
 
 Exit status: 0 when the run finished, 1 if its checkpoint is unusable or
 the loss stopped being finite, 2 for a usage error (a bad config
@@ -35,7 +37,7 @@ from typing import Any
 import ml_collections
 from absl import app
 
-from jaxsc.cli import command
+from jaxsc.cli import command, processes
 from jaxsc.train import config as config_lib
 
 # The help lists the configs the installed package holds (`default` only
@@ -56,14 +58,7 @@ _WORKDIR = COMMAND.define(
   "params; resumed if it holds a checkpoint", short_name="o",
   required=True)
 COMMAND.alias("output", "workdir")
-_COORDINATOR = COMMAND.define(
-  "string", "coordinator_address", None,
-  "host:port of process 0 (multi-host only)")
-_NUM_PROCESSES = COMMAND.define(
-  "integer", "num_processes", 1, "number of processes (hosts) of the run",
-  lower_bound=1)
-_PROCESS_ID = COMMAND.define("integer", "process_id", 0,
-                             "this process's index", lower_bound=0)
+PROCESSES = processes.define_flags(COMMAND)
 
 _TRUE, _FALSE = ("true", "yes", "1"), ("false", "no", "0")
 _KINDS = {bool: "a bool (true or false)", int: "an integer", float: "a number",
@@ -181,10 +176,9 @@ def main(argv: list[str]) -> int:
   del argv  # no positional arguments (the builder checks)
   config = load(_CONFIG.value, COMMAND.overrides)
   # Imported here: --help and config errors come before JAX starts.
-  from jaxsc.train import checkpoint, loop, parallel
+  from jaxsc.train import checkpoint, loop
 
-  parallel.initialize_distributed(_COORDINATOR.value, _NUM_PROCESSES.value,
-                                  _PROCESS_ID.value)
+  processes.initialize(PROCESSES)
   try:
     with _silenced_stderr(COMMAND.quiet.value):
       loop.train_and_evaluate(config, _WORKDIR.value)

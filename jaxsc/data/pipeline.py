@@ -8,6 +8,7 @@ Training:
     -> .map(ToNetFrame)              gravity-aligned, input-bbox normalised
     -> .random_map(SampleQueries)    crop to the net cube, m points, labels
     -> .map(pack)                    the Batch fields only
+    [-> ProcessRows]                 this process's rows of each batch
     -> .batch(drop_remainder=True) -> .to_iter_dataset() [-> .mp_prefetch]
 
 Every random step draws from the numpy generator grain derives from the
@@ -15,6 +16,11 @@ pipeline seed and the element's position, so a resumed iterator (its
 `get_state` / `set_state`) replays the very same stream. Augmentation runs
 before the net-frame normalisation because the noise changes the cloud and
 so its bounding box, which defines the net frame.
+
+Across processes each one reads and prepares only its own rows of every
+global batch (`ProcessRows`, before `.batch`): since an element's draws
+depend on its position in the global stream, the processes' rows together
+are exactly the batch a single process would read.
 
 Evaluation (`evaluation_dataset`): no shuffle, one element per view with
 every query point in the net cube (or a fixed subset), its labels and what
@@ -45,7 +51,7 @@ class PipelineConfig:
   """What a training batch looks like and how it is drawn.
 
   Attributes:
-    batch_size: views per batch.
+    batch_size: views per global batch (over all processes).
     num_points: input points per cloud (resampled; padded with a mask).
     num_queries: query points per view (official: 2048).
     padding: the net cube is [-(1 + padding) / 2, (1 + padding) / 2]^3.
@@ -226,9 +232,51 @@ def to_batch(batch: dict[str, np.ndarray]) -> types.Batch:
     queries=batch["queries"], labels=batch["labels"])
 
 
+class ProcessRows(grain.MapDataset):
+  """One process's rows of each global batch of a stream of elements.
+
+  Element `i` of process `p` (of `count`, local batch `b = B / count`) is
+  element `(i // b) * B + p * b + i % b` of the parent, so batching this
+  by `b` gives rows `[p * b, (p + 1) * b)` of each global batch of `B`.
+  The other rows are never read nor prepared.
+
+  Args:
+    parent: the global stream (before `.batch`).
+    global_batch: `B`, the global batch size; divisible by `count`.
+    index: this process, in `[0, count)`.
+    count: the number of processes.
+  """
+
+  def __init__(self, parent: grain.MapDataset, global_batch: int,
+               index: int, count: int):
+    super().__init__(parent)
+    if count < 1 or not 0 <= index < count or global_batch % count:
+      raise ValueError(f"ProcessRows: process {index} of {count} cannot "
+                       f"take an equal share of a batch of {global_batch}")
+    self._global, self._index = global_batch, index
+    self._local = global_batch // count
+
+  def __len__(self) -> int:
+    return len(self._parent) // self._global * self._local
+
+  def _parent_index(self, i: int) -> int:
+    batch, row = divmod(i, self._local)
+    return batch * self._global + self._index * self._local + row
+
+  def __getitem__(self, index):
+    if isinstance(index, slice):
+      return self.slice(index)
+    return self._parent[self._parent_index(index)]
+
+  def __str__(self) -> str:
+    return (f"ProcessRows(process {self._index}, {self._local} of "
+            f"{self._global} rows)")
+
+
 def training_dataset(root: str, protocol: str = "novel_view",
                      split: str = "train",
-                     config: PipelineConfig = PipelineConfig()
+                     config: PipelineConfig = PipelineConfig(),
+                     process: tuple[int, int] = (0, 1)
                      ) -> grain.IterDataset:
   """The training pipeline of a split; iterate it for batches.
 
@@ -236,13 +284,16 @@ def training_dataset(root: str, protocol: str = "novel_view",
     root: the dataset directory.
     protocol: "novel_view" or "novel_instance".
     split: "train", "val" or "test".
-    config: batch shapes and randomness.
+    config: batch shapes and randomness; `batch_size` is the global batch.
+    process: `(index, count)` of this process in a multi-process run; it
+      reads only its `b = batch_size / count` rows of each global batch.
 
   Returns:
     A grain `IterDataset` of dicts: points `(b, n, 3)` float32, mask
     `(b, n)` bool, queries `(b, m, 3)` float32 (net frame), labels `(b, m)`
     int32. `iter(...)` gives an iterator with `get_state`/`set_state`.
   """
+  index, count = process
   indices = Dataset(root).split(protocol, split)
   ds = (grain.MapDataset.source(ViewSource(root, indices))
         .seed(config.seed)
@@ -252,8 +303,10 @@ def training_dataset(root: str, protocol: str = "novel_view",
         .random_map(ResampleCloud(config.num_points))
         .map(ToNetFrame())
         .random_map(SampleQueries(config))
-        .map(pack)
-        .batch(config.batch_size, drop_remainder=True))
+        .map(pack))
+  if count > 1:
+    ds = ProcessRows(ds, config.batch_size, index, count)
+  ds = ds.batch(config.batch_size // count, drop_remainder=True)
   out = ds.to_iter_dataset(grain.ReadOptions(
     num_threads=config.read_threads, prefetch_buffer_size=2))
   if config.workers > 0:

@@ -6,7 +6,9 @@ draws spheres and boxes (`jaxsc.train.synthetic`) and needs no files.
 Both give fixed-shape `Batch`es of numpy arrays and an iterator with
 `get_state` / `set_state`, so a resumed run continues the stream exactly.
 
-In a multi-host run every process reads its own slice of each global batch.
+In a multi-host run every process reads only its own rows of each global
+batch (`pipeline.ProcessRows`); the synthetic shapes, cheap to draw, are
+drawn whole and sliced.
 """
 
 from __future__ import annotations
@@ -92,8 +94,9 @@ def pipeline_config(config, batch_size: int):
 def train_iterator(config):
   """The endless training stream of `config.data`.
 
-  Every process reads whole global batches and keeps its own rows, so all
-  processes share one iterator state (the one the checkpoint stores).
+  Every process steps through the same global batches, reading only its
+  own rows of them, so all processes share one iterator state (the one
+  the checkpoint stores).
 
   Returns:
     An iterator of this process's `Batch`es, `(b / processes, ...)`, with
@@ -107,8 +110,9 @@ def train_iterator(config):
 
   dataset = pipeline.training_dataset(
     config.data.directory, config.data.protocol, "train",
-    pipeline_config(config, config.train.batch_size))
-  return _ProcessSlices(_ViewBatches(iter(dataset)))
+    pipeline_config(config, config.train.batch_size),
+    process=(jax.process_index(), jax.process_count()))
+  return _ViewBatches(iter(dataset))
 
 
 def pad_batch(batch: Batch, size: int) -> Batch:

@@ -114,5 +114,14 @@ def shard_batch(batch, mesh: Mesh):
 
 
 def replicate(tree, mesh: Mesh):
-  """Places a pytree of arrays on every device of the mesh."""
-  return jax.device_put(tree, replicated(mesh))
+  """Places a pytree of arrays on every device of the mesh.
+
+  Across processes every process passes the same values (the same seed
+  made them), and each places its copy on its own devices: `device_put`
+  cannot reach another host's devices.
+  """
+  sharding = replicated(mesh)
+  if jax.process_count() == 1:
+    return jax.device_put(tree, sharding)
+  return jax.tree.map(
+    lambda x: jax.make_array_from_process_local_data(sharding, x), tree)

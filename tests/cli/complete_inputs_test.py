@@ -94,7 +94,7 @@ def test_tum_folder_with_camera_info_pose_mask_and_colour(
   (note,) = [line for line in err.splitlines() if line.startswith("note:")]
   assert "skipped 1 colour image(s) (rgb.png)" in note
   assert sorted(p.name for p in (tmp_path / "out").iterdir()
-                if p.name != ".lock") == ["d"]
+                if p.name != ".lock") == ["d", "summary.json"]
   summary = json.loads((tmp_path / "out" / "d" / "result.json").read_text())
   assert summary["frame"]["orientation_from"] == "extrinsic"
   # The pairing masked the table away: as many points as the object has.

@@ -1,6 +1,7 @@
 """`jaxsc complete` on a folder: killed at a random point and rerun with
 --skip_existing, every result folder is whole and the rest gets done."""
 
+import json
 import os
 import signal
 import subprocess
@@ -35,7 +36,7 @@ def _whole(out):
   """Names of result folders; asserts each one holds every file."""
   names = []
   for folder in out.iterdir():
-    if folder.name.startswith("."):
+    if folder.name.startswith(".") or folder.name == "summary.json":
       continue
     assert sorted(p.name for p in folder.iterdir()) == sorted(_FILES), folder
     names.append(folder.name)
@@ -69,6 +70,9 @@ def test_killed_and_rerun_finishes_every_view(tmp_path, trinary_model_path,
   assert {n: (out / n / "result.json").stat().st_mtime_ns
           for n in first} == stamps
   assert not [p for p in out.iterdir() if p.name.endswith(".tmpdir")]
+  summary = json.loads((out / "summary.json").read_text())
+  assert (summary["skipped"], summary["done"]) == (len(first),
+                                                   6 - len(first))
 
 
 def test_iter_complete_reads_one_batch_ahead(trinary_model_path):

@@ -190,7 +190,15 @@ def test_bad_inputs_fail_one_by_one(tmp_path, model_path, view, capsys):
   assert "dropped" in err and "some_nan.ply" in err
   # .lock: the run's hold on the folder (atomic.exclusive).
   assert sorted(p.name for p in (tmp_path / "out").iterdir()
-                if p.name != ".lock") == ["good", "some_nan"]
+                if p.name != ".lock") == ["good", "some_nan", "summary.json"]
+  summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+  assert (summary["inputs"], summary["done"], summary["failed"]) == (
+    2 + len(expected), 2, len(expected))
+  views = {view["name"]: view for view in summary["views"]}
+  assert views["good"] == {"name": "good", "status": "done",
+                           "input": str(tmp_path / "good.ply")}
+  for name, problem in expected.items():
+    assert problem in views[pathlib.Path(name).stem]["error"]
 
 
 def test_model_errors(tmp_path, model_path, view, capsys):

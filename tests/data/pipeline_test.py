@@ -91,6 +91,30 @@ def test_worker_processes_give_the_same_batches(root):
     np.testing.assert_array_equal(a["points"], b["points"])
 
 
+def test_process_rows_together_are_the_single_process_batches(root):
+  config = dataclasses.replace(_CONFIG, batch_size=4)
+  want = _take(iter(pipeline.training_dataset(root, config=config)), 3)
+  shards = [_take(iter(pipeline.training_dataset(
+    root, config=config, process=(index, 2))), 3) for index in range(2)]
+  for step, batch in enumerate(want):
+    for key, value in batch.items():
+      assert shards[0][step][key].shape[0] == 2
+      np.testing.assert_array_equal(
+        np.concatenate([shards[0][step][key], shards[1][step][key]]),
+        value)
+  with pytest.raises(ValueError, match="equal share"):
+    pipeline.training_dataset(root, config=_CONFIG, process=(0, 2))
+
+
+def test_process_rows_read_only_their_own_elements():
+  import grain
+
+  parent = grain.MapDataset.range(24)
+  rows = pipeline.ProcessRows(parent, global_batch=6, index=1, count=3)
+  assert len(rows) == 8
+  assert [rows[i] for i in range(len(rows))] == [2, 3, 8, 9, 14, 15, 20, 21]
+
+
 def test_augmentation_changes_only_the_cloud(root):
   clean = dataclasses.replace(_CONFIG, augment=None)
   noisy = next(iter(pipeline.training_dataset(root, config=_CONFIG)))
