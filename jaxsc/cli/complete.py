@@ -60,7 +60,7 @@ import time
 from absl import app
 
 from jaxsc import atomic
-from jaxsc.cli import command, complete_inputs, processes
+from jaxsc.cli import command, complete_inputs, processes, summary
 from jaxsc.completion import methods
 
 # Flags that take several numbers: `--intrinsics 1 2 3 4`.
@@ -167,24 +167,6 @@ class _Log:
   def info(self, text: str) -> None:
     if not self.quiet:
       print(text)
-
-
-class Tally:
-  """What became of each input of a run, by its output folder's name."""
-
-  def __init__(self):
-    self.status: dict[str, str] = {}
-    self.errors: dict[str, str] = {}
-
-  def add(self, name: str, status: str, error: str | None = None) -> None:
-    """Records `status` ("done", "failed" or "skipped") of input `name`."""
-    self.status[name] = status
-    if error is not None:
-      self.errors[name] = error
-
-  def count(self, status: str) -> int:
-    """How many inputs ended as `status`."""
-    return sum(value == status for value in self.status.values())
 
 
 def _captures(paths, names, log, tally):
@@ -380,7 +362,7 @@ def _complete_locked(model, paths, kwargs, log) -> int:
   where = f" (process {index} of {count})" if count > 1 else ""
   log.info(f"completing {len(mine)} input(s){where} with {model.id} "
            f"({kwargs['method'] or model.default_method})")
-  tally = Tally()
+  tally = summary.Tally()
   from tqdm import tqdm
 
   with tqdm(total=len(mine), unit="view", file=sys.stderr,
@@ -396,15 +378,12 @@ def _complete_locked(model, paths, kwargs, log) -> int:
   return 0 if tally.count("failed") == 0 and not failed else 1
 
 
-def _write_summary(paths, names, tally: Tally, index: int, count: int
-                   ) -> bool:
+def _write_summary(paths, names, tally: summary.Tally, index: int,
+                   count: int) -> bool:
   """Writes OUT/summary.json (process 0, once every process has written
   its part); True if an input of any process failed, so that every
   process of a job exits as one process would."""
-  from jaxsc.cli import summary
-
-  out = pathlib.Path(_OUTPUT.value)
-  merged = summary.Part(status=tally.status, errors=tally.errors)
+  out, merged = pathlib.Path(_OUTPUT.value), tally
   if count > 1:
     summary.write_part(out, index, merged)
     processes.barrier("jaxsc complete: parts written")
@@ -416,7 +395,7 @@ def _write_summary(paths, names, tally: Tally, index: int, count: int
   return any(value == "failed" for value in merged.status.values())
 
 
-def complete_paths(model, paths, names, kwargs, log, tally: Tally,
+def complete_paths(model, paths, names, kwargs, log, tally: summary.Tally,
                    batch_size, progress=None) -> None:
   """Completes input files into OUT/<name>/ (a batch run, or a --watch
   arrival), recording each view's fate in `tally`."""
@@ -445,7 +424,7 @@ def _watch_locked(model, kwargs, log) -> int:
   from jaxsc.completion import result as result_lib
 
   atomic.remove_stale_folders(_OUTPUT.value)
-  out, tally = pathlib.Path(_OUTPUT.value), Tally()
+  out, tally = pathlib.Path(_OUTPUT.value), summary.Tally()
   # One view at a time by default: a lone arrival padded to a batch
   # would cost a batch's time.
   batch_size = _BATCH_SIZE.value if _BATCH_SIZE.present else 1

@@ -22,25 +22,36 @@ from jaxsc import atomic
 STATUSES = ("done", "failed", "skipped")
 
 
-@dataclasses.dataclass(frozen=True)
-class Part:
-  """One process's inputs: their status and, for failures, why."""
+@dataclasses.dataclass
+class Tally:
+  """What became of inputs, by output folder name: one process's part of
+  a run, or the whole run."""
 
-  status: dict[str, str]
-  errors: dict[str, str]
+  status: dict[str, str] = dataclasses.field(default_factory=dict)
+  errors: dict[str, str] = dataclasses.field(default_factory=dict)
+
+  def add(self, name: str, status: str, error: str | None = None) -> None:
+    """Records `status` (one of `STATUSES`) of input `name`."""
+    self.status[name] = status
+    if error is not None:
+      self.errors[name] = error
+
+  def count(self, status: str) -> int:
+    """How many inputs ended as `status`."""
+    return sum(value == status for value in self.status.values())
 
 
 def _part_path(out: pathlib.Path, index: int) -> pathlib.Path:
   return out / f".summary.{index}.json"
 
 
-def write_part(out: pathlib.Path, index: int, part: Part) -> None:
+def write_part(out: pathlib.Path, index: int, part: Tally) -> None:
   """Writes process `index`'s part into the output folder `out`."""
   atomic.write_text(_part_path(out, index), json.dumps(
     {"status": part.status, "errors": part.errors}))
 
 
-def read_parts(out: pathlib.Path, count: int) -> Part:
+def read_parts(out: pathlib.Path, count: int) -> Tally:
   """The parts of processes `0 .. count - 1`, merged.
 
   Raises:
@@ -52,7 +63,7 @@ def read_parts(out: pathlib.Path, count: int) -> Part:
       part = json.load(f)
     status.update(part["status"])
     errors.update(part["errors"])
-  return Part(status=status, errors=errors)
+  return Tally(status=status, errors=errors)
 
 
 def remove_parts(out: pathlib.Path, count: int) -> None:
@@ -66,7 +77,7 @@ def _source(path) -> str:
   return str(getattr(path, "source", path))
 
 
-def write(path: pathlib.Path, inputs, names: list[str], part: Part, *,
+def write(path: pathlib.Path, inputs, names: list[str], part: Tally, *,
           processes: int = 1) -> dict:
   """Writes the summary of a run over `inputs` (paths or bag views, with
   their output folder `names`) atomically; returns it."""
