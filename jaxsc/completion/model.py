@@ -159,8 +159,10 @@ class Model:
 
   def __init__(self, module, config: Mapping, *, path: pathlib.Path,
                name: str, metadata: Mapping | None = None):
-    from jaxsc.models import occupancy
+    from jaxsc.models import kernels, occupancy
 
+    # The backend's kernels (on CPU the layers as built).
+    kernels.apply(module, kernels.for_backend())
     self.functions, self.params = occupancy.occupancy_functions(module)
     self.config = dict(config)
     self.path = pathlib.Path(path)

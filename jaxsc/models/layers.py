@@ -9,7 +9,10 @@ Xavier-normal conv weights and zero biases.
 
 Convolutions with a 3-wide kernel go through `winograd.conv_same`
 (Winograd F(4, 3) or F(2, 3)): on XLA CPU (2-core Zen, jaxlib 0.10.2) they
-run 3-7x faster than `lax.conv_general_dilated`, forward and backward.
+run 3-7x faster than `lax.conv_general_dilated`, forward and backward. On
+a GPU, cuDNN's convolutions are the better choice, and bfloat16 products
+suit the decoder: `jaxsc.models.kernels` switches a built model's layers
+(`Conv.impl`, `Dense.compute_dtype`) per backend.
 """
 
 from __future__ import annotations
@@ -86,10 +89,18 @@ class Dense(nnx.Module):
     self.bias = (nnx.Param(torch_uniform(rngs.params(), (out_features,),
                                          in_features))
                  if use_bias else None)
+    # None: float32 products; "bfloat16": bf16 operands, f32 accumulation.
+    self.compute_dtype: str | None = None
 
   def __call__(self, x: jax.Array) -> jax.Array:
-    """`(..., in)` -> `(..., out)`."""
-    y = x @ self.kernel[...]
+    """`(..., in)` -> `(..., out)`, float32."""
+    kernel = self.kernel[...]
+    if self.compute_dtype is None:
+      y = x @ kernel
+    else:
+      y = jnp.matmul(x.astype(self.compute_dtype),
+                     kernel.astype(self.compute_dtype),
+                     preferred_element_type=jnp.float32)
     return y if self.bias is None else y + channelwise(self.bias[...], y.ndim)
 
 
@@ -151,12 +162,19 @@ class Conv(nnx.Module):
       raise ValueError(f"init must be 'torch' or 'xavier', got {init!r}")
     self.kernel = nnx.Param(kernel)
     self.bias = nnx.Param(bias) if use_bias else None
+    # "winograd" (`winograd.conv_same`) or "lax" (XLA's convolution).
+    self.impl = "winograd"
 
   def __call__(self, x: jax.Array) -> jax.Array:
     """`(b, *spatial, in)` -> `(b, *spatial, out)`."""
     kernel = self.kernel[...]
     if kernel.shape[0] == 1:
       y = x @ kernel.reshape(kernel.shape[-2:])
+    elif self.impl == "lax":
+      spec = "NDHWC" if x.ndim == 5 else "NHWC"
+      y = jax.lax.conv_general_dilated(
+        x, kernel, (1,) * (x.ndim - 2), "SAME",
+        dimension_numbers=(spec, spec[1:-1] + "IO", spec))
     else:
       y = winograd.conv_same(x, kernel)
     return y if self.bias is None else y + channelwise(self.bias[...], y.ndim)

@@ -30,7 +30,7 @@ from flax import nnx
 from jax.experimental import multihost_utils
 
 from jaxsc.evaluation import metrics
-from jaxsc.models import factory, params_io
+from jaxsc.models import factory, kernels, params_io
 from jaxsc.train import checkpoint, inputs, parallel, state, step
 from jaxsc.train import config as config_lib
 from jaxsc.train.logs import MetricLogs
@@ -88,6 +88,10 @@ def _build(config, mesh):
   restoring) and the optimizer; nothing is initialised yet."""
   model = nnx.eval_shape(
     lambda: factory.make_model(config.model, rngs=nnx.Rngs(config.seed)))
+  # The backend's convolutions (on CPU the layers as built) are static, so
+  # they live in the graph the steps are traced from; training keeps
+  # float32 decoder products (the bf16 ones are an inference choice).
+  kernels.apply(model, kernels.Kernels(conv=kernels.for_backend().conv))
   graphdef, params, model_state = state.split_model(model)
   tx = state.make_optimizer(config.train)
   abstract = jax.eval_shape(
