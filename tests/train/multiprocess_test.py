@@ -30,9 +30,12 @@ def test_two_processes_train_as_one(tmp_path, small_dataset):
     assert sorted(want.files) == sorted(got.files)
     for key in want.files:
       if want[key].dtype.kind == "f":
-        # Three Adam steps from the same start: the gradient's all-reduce
-        # only reorders the sums.
-        np.testing.assert_allclose(got[key], want[key], rtol=1e-4,
-                                   atol=1e-6, err_msg=key)
+        # Three Adam steps from the same start: the all-reduce only
+        # reorders the gradient's sums, and Adam turns float noise of a
+        # near-zero gradient into a fraction of the rate (2e-3, tiny.py);
+        # half a batch per process instead of all of it moves weights by
+        # about the rate per step.
+        np.testing.assert_allclose(got[key], want[key], rtol=0,
+                                   atol=1e-4, err_msg=key)
       else:
         np.testing.assert_array_equal(got[key], want[key], err_msg=key)
