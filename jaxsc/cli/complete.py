@@ -100,8 +100,10 @@ _FRAME = _define("enum", "frame", "input",
 # --units, the capture flags (intrinsics, depth scale, mask, orientation,
 # ROS bags) and the cleanup flags (crop, plane, cluster, outliers).
 INPUTS = complete_inputs.define_flags(_define)
-_BATCH_SIZE = COMMAND.batch_size(
-  "views per batch (a last, shorter batch is padded to it)")
+_BATCH_SIZE = _define(
+  "integer", "batch_size", None,
+  "views per compiled call (a last, shorter batch is padded to it); "
+  "default: 1 on a CPU, 16 on a GPU or TPU (--watch: 1)", lower_bound=1)
 _SEED = COMMAND.seed("seed of resampling and sampling")
 _PREVIEW = _define("bool", "preview", True, "draw preview.png")
 _FORMATS = _define("list", "formats", ["ply", "glb"],

@@ -144,6 +144,21 @@ def _load_model(path: str, name: str, stamps: tuple) -> Model:
                metadata=read_metadata(path))
 
 
+def default_batch_size(backend: str | None = None) -> int:
+  """Views per compiled call that serve `backend` best ("cpu", "gpu",
+  "tpu"; None: JAX's default backend).
+
+  1 on a CPU: there a batch only queues views behind each other, and the
+  host-side multiresolution bookkeeping grows with it (committed trinary
+  model, `benchmarks/bm_complete.py`, 2026-12-20: 3.07 / 2.41 / 1.88 views/s
+  at batch 1 / 4 / 16). 16 on an accelerator, whose device a single view
+  leaves mostly idle (not measured here: no GPU was lent to this project).
+  """
+  import jax
+
+  return 1 if (backend or jax.default_backend()) == "cpu" else 16
+
+
 class Model:
   """A loaded occupancy model with its completion methods.
 
@@ -290,7 +305,8 @@ class Model:
                               **options)[0]
 
   def complete_many(self, inputs: Sequence, *, units: str = "m",
-                    batch_size: int = 4, return_errors: bool = False,
+                    batch_size: int | None = None,
+                    return_errors: bool = False,
                     progress: Callable[[int], None] | None = None,
                     **options) -> list:
     """Completes many views, `batch_size` at a time through one program.
@@ -303,7 +319,8 @@ class Model:
     Args:
       inputs: `Capture`s or mappings of `complete`'s keyword arguments.
       units: the unit of mapping inputs (a `Capture` carries its own).
-      batch_size: views per compiled call.
+      batch_size: views per compiled call; None: `default_batch_size()`
+        for the default backend.
       return_errors: put each failing view's `InputError` in its place
         instead of raising it.
       progress: called with the number of views finished after each batch.
@@ -322,7 +339,8 @@ class Model:
     return out
 
   def iter_complete(self, inputs: Iterable, *, units: str = "m",
-                    batch_size: int = 4, return_errors: bool = False,
+                    batch_size: int | None = None,
+                    return_errors: bool = False,
                     **options) -> Iterator[tuple[int, object]]:
     """Completes views as they come, yielding each result when its batch
     is done: memory holds one batch, however many inputs there are.
@@ -331,7 +349,7 @@ class Model:
       inputs: an iterable (a generator is fine: it is read one batch ahead
         at most) of `Capture`s or mappings of `complete`'s arguments.
       units: the unit of mapping inputs.
-      batch_size: views per compiled call.
+      batch_size: views per compiled call; None: `default_batch_size()`.
       return_errors: yield a failing view's `InputError` instead of
         raising it.
       **options: `Model.settings` keyword arguments.
@@ -341,6 +359,8 @@ class Model:
       position; an input that fails to prepare comes out at once, the
       others when their batch is done (so not always in order).
     """
+    if batch_size is None:
+      batch_size = default_batch_size()
     if not isinstance(batch_size, int) or batch_size < 1:
       raise ValueError(f"batch_size must be a positive integer, got "
                        f"{batch_size!r}")

@@ -89,7 +89,9 @@ def test_shared_flags_have_one_default(name):
   if "seed" in values:
     assert values["seed"].default == command.SEED == 0
   if "batch_size" in values:
-    assert values["batch_size"].default == command.BATCH_SIZE
+    # complete leaves it to the backend (completion.default_batch_size).
+    want = None if name == "complete" else command.BATCH_SIZE
+    assert values["batch_size"].default == want
 
 
 @pytest.mark.parametrize("flag", ["--version", "-V"])

@@ -181,6 +181,16 @@ def test_batches_match_single_views_and_compile_once(model, view, first,
   assert fields.occupied._cache_size() == before
 
 
+def test_batch_size_defaults_to_the_backends(model, view):
+  assert model_lib.default_batch_size("cpu") == 1
+  assert model_lib.default_batch_size("gpu") == 16
+  items = [{"points": view.points_cam,
+            "camera_to_world": view.camera_to_world}] * 2
+  results = model.complete_many(items, resolution=RES)
+  # This machine's backend is a CPU: one view per call.
+  assert [r.timings["batch_size"] for r in results] == [1, 1]
+
+
 def test_multires_agrees_with_dense(model, view):
   kwargs = dict(points=view.points_cam, camera_to_world=view.camera_to_world,
                 resolution=64)
