@@ -26,6 +26,7 @@ from its module.
 _LAZY = {"CompletionResult": "jaxsc.completion.result",
          "Model": "jaxsc.completion.model",
          "Settings": "jaxsc.completion.settings",
+         "default_batch_size": "jaxsc.completion.model",
          "load_model": "jaxsc.completion.model",
          "model_path": "jaxsc.completion.model",
          "read_metadata": "jaxsc.completion.model",
