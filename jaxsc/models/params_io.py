@@ -20,7 +20,7 @@ import zlib
 from collections.abc import Mapping
 from typing import Any
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 from flax import nnx
 
@@ -178,7 +178,10 @@ def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
       raise ValueError(f"{path}: {name} is {arrays[name].dtype}"
                        f"{list(arrays[name].shape)}, the model expects "
                        f"{spec.dtype}{list(spec.shape)}")
-  device_arrays = {name: jnp.asarray(arrays[name]) for name in expected}
+  # device_put copies; jnp.asarray would run (and compile, once per shape
+  # and process) a conversion program per array: a second of a fresh
+  # `jaxsc complete` process.
+  device_arrays = {name: jax.device_put(arrays[name]) for name in expected}
   nnx.replace_by_pure_dict(state, _fill(nnx.to_pure_dict(state),
                                         device_arrays))
   return nnx.merge(graphdef, state), config
