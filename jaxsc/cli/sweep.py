@@ -12,8 +12,12 @@ the logit (official code) and of the probability (paper) are both swept and
 the better kept. It also picks the `safe` pair: at the tuned tau, of all
 tau_u whose mean recall of hidden handles (the share of a hidden handle's
 volume inside the predicted occupied or uncertain region, on views whose
-handle the camera does not see) reaches --safe_recall, the one with the
-least uncertain volume, else the one of highest recall (stored with
+handle the camera does not see) reaches --safe_recall with
+--safe_confidence (the mean's one-sided bootstrap lower bound must reach
+it: a validation split has few hidden-handle views, and a mean that just
+meets the target misses it on new views about half the time; 0 compares
+the mean itself), the one with the least uncertain volume, else the one
+of highest bound (stored with
 "met": false); tau stays, because a lower tau covers handles only by
 swelling the whole mesh. Datasets without stored handles (mesh
 directories) have none.
@@ -67,6 +71,11 @@ _WRITE_MODEL = _define("bool", "write_model", False,
 _SAFE_RECALL = _define("float", "safe_recall", 0.95,
                        "hidden-handle recall the safe pair must reach",
                        lower_bound=0.0, upper_bound=1.0)
+_SAFE_CONFIDENCE = _define(
+  "float", "safe_confidence", 0.9,
+  "one-sided confidence with which the safe pair's mean recall reaches "
+  "--safe_recall (bootstrap over the hidden-handle views); 0: the mean "
+  "itself", lower_bound=0.0, upper_bound=0.999)
 
 
 def parse_thresholds(values: list[str] | None, name: str
@@ -155,6 +164,7 @@ def sweep() -> int:
         max_queries=_MAX_QUERIES.value or None,
         batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
         seed=_DATA.seed.value, target=_SAFE_RECALL.value,
+        confidence=_SAFE_CONFIDENCE.value,
         distribution=_DATA.views.value, progress=bar.update)
     except DatasetError as err:
       log(f"error: --dataset: {err}")
@@ -192,8 +202,10 @@ def sweep() -> int:
     safe = result.safe
     print(f"safe: threshold {safe.threshold:.3g}, uncertain_threshold "
           f"{safe.uncertain_threshold:.3g} (hidden-handle recall "
-          f"{_percent(safe.handle_recall)} on {safe.num_views} views, "
-          f"uncertain volume {safe.volume_ratio:.1f}x the handle's"
+          f"{_percent(safe.handle_recall)} on {safe.num_views} views"
+          + (f", lower bound {_percent(safe.recall_bound)} at "
+             f"{safe.confidence:.0%}" if safe.confidence else "")
+          + f", uncertain volume {safe.volume_ratio:.1f}x the handle's"
           + ("" if safe.met else f"; target {_percent(safe.target)} not "
              "reached") + ")")
   if _WRITE_MODEL.value:

@@ -23,7 +23,7 @@ import numpy as np
 from jaxsc import completion
 from jaxsc.completion import carving, methods
 from jaxsc.data import dataset as dataset_lib
-from jaxsc.evaluation import metrics, report, thresholds, views
+from jaxsc.evaluation import bootstrap, metrics, report, thresholds, views
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,9 +205,12 @@ class SafePoint:
     volume_ratio: mean over those views of the predicted uncertain volume
       over the handle's volume.
     target: the recall asked for.
-    met: whether `handle_recall >= target` (else this is the pair of the
-      highest recall).
+    met: whether `recall_bound >= target` (else this is the pair of the
+      highest bound).
     num_views: hidden-handle views it was tuned on.
+    confidence: the one-sided confidence of `recall_bound` (0: the mean).
+    recall_bound: the lower bound of the mean recall at `confidence`, by
+      the percentile bootstrap over the views (`bootstrap`).
   """
 
   threshold: float
@@ -217,6 +220,8 @@ class SafePoint:
   target: float
   met: bool
   num_views: int
+  confidence: float = 0.0
+  recall_bound: float = math.nan
 
   def to_json(self) -> dict:
     """The point as stored in a model's sidecar."""
@@ -224,21 +229,39 @@ class SafePoint:
             for k, v in dataclasses.asdict(self).items()}
 
 
+def recall_bound(recalls: np.ndarray, confidence: float) -> float:
+  """The mean of per-view `recalls` (NaN ignored), or with `confidence` >
+  0.5 its one-sided lower bound at that confidence (percentile bootstrap
+  over the views, seeded)."""
+  if confidence <= 0.5:
+    return float(np.nanmean(recalls))
+  rows = [{"recall": float(value)} for value in recalls]
+  return float(bootstrap.bootstrap_intervals(
+    rows, confidence=2 * confidence - 1)["recall"].lo)
+
+
 def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
                taus_u: Sequence[float] | None = None,
-               target: float = 0.95) -> SafePoint | None:
+               target: float = 0.95, confidence: float = 0.0
+               ) -> SafePoint | None:
   """The pair of least uncertain volume that covers hidden handles.
 
   Over the sweep's grid (ordered pairs only where the rule needs them),
   the pair whose mean hidden-handle recall (`metrics.handle_coverage`) is
   at least `target` with the smallest mean uncertain volume ratio; if no
-  pair reaches it, the pair of highest recall (`met` False).
+  pair reaches it, the pair of highest recall (`met` False). With
+  `confidence`, the mean's bootstrap lower bound must reach `target`
+  instead: the few hidden-handle views of a validation split make a mean
+  that just meets the target fall short on new views about half the time.
 
   Args:
     outputs: from `collect_outputs`.
     taus: occupancy thresholds, default `methods.TAUS`.
     taus_u: uncertainty thresholds, default the method's `taus_u`.
     target: the hidden-handle recall to reach.
+    confidence: 0 (up to 0.5) compares the mean with `target`; in
+      (0.5, 1) its one-sided lower bound at that confidence
+      (`recall_bound`).
 
   Returns:
     The `SafePoint`, or None where no view has a hidden handle.
@@ -261,13 +284,15 @@ def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
       cover = metrics.handle_coverage(hidden.labels, hidden.handle,
                                       occupied, hidden.uncertain(tau, tau_u))
       recall = float(np.nanmean(cover["handle/recall"]))
+      bound = recall_bound(cover["handle/recall"], confidence)
       volume = float(np.nanmean(cover["handle/volume_ratio"]))
-      # Met pairs rank by volume; unmet ones by recall, after every met.
-      key = (recall >= target, -volume if recall >= target else recall)
+      # Met pairs rank by volume; unmet ones by the bound, after every met.
+      met = bound >= target
+      key = (met, -volume if met else bound)
       if best is None or key > best[0]:
         best = (key, SafePoint(float(tau), float(tau_u), recall, volume,
-                               float(target), recall >= target,
-                               len(hidden.labels)))
+                               float(target), met, len(hidden.labels),
+                               float(confidence), bound))
   return None if best is None else best[1]
 
 
@@ -320,7 +345,8 @@ def sweep_split(model: completion.Model, root: str, *,
                 method: str | None = None,
                 taus: Sequence[float] | None = None,
                 taus_u: Sequence[float] | None = None,
-                target: float = 0.95, **kwargs) -> SweepResult:
+                target: float = 0.95, confidence: float = 0.0,
+                **kwargs) -> SweepResult:
   """Tunes a method's thresholds on a split, as the paper's Fig. "hyper".
 
   For the gradient method both the gradient of the logit (official code)
@@ -336,6 +362,7 @@ def sweep_split(model: completion.Model, root: str, *,
     taus: see `sweep_outputs`.
     taus_u: see `sweep_outputs`.
     target: the hidden-handle recall of the `safe` point.
+    confidence: see `safe_point`.
     **kwargs: `collect_outputs` keyword arguments (protocol, split,
       max_views, max_queries, batch_size, augment, seed, distribution,
       progress).
@@ -355,7 +382,7 @@ def sweep_split(model: completion.Model, root: str, *,
     # tau 0.05 "covered" 98 % of hidden handles at 77x their volume), and a
     # mesh that swollen misplaces every grasp elsewhere on the object.
     safe[gradient_of] = safe_point(
-      outputs, (sweeps[gradient_of].best_tau,), taus_u, target)
+      outputs, (sweeps[gradient_of].best_tau,), taus_u, target, confidence)
     num_views = len(outputs.labels)
   # max() keeps the first of equals: the logit, the official choice.
   chosen = max(variants, key=lambda v: _or_minus_inf(

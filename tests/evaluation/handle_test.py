@@ -83,6 +83,26 @@ def test_safe_point_meets_its_recall_at_least_volume():
           safe.volume_ratio - 1e-9)
 
 
+def test_a_confident_safe_point_keeps_a_margin_over_the_target():
+  outputs = _outputs()
+  taus_u = (0.2, 0.24, 0.28, 0.32)
+  plain = sweeps.safe_point(outputs, (0.5,), taus_u, target=0.9)
+  sure = sweeps.safe_point(outputs, (0.5,), taus_u, target=0.9,
+                           confidence=0.9)
+  # The plain mean just meets the target (0.91); its lower bound does not.
+  assert plain.met and plain.uncertain_threshold == 0.24
+  assert plain.confidence == 0.0 and plain.recall_bound >= 0.9
+  # With confidence it takes the next lower tau_u: more recall, bought with
+  # more volume, and a bound that reaches the target.
+  assert sure.met and sure.uncertain_threshold == 0.2
+  assert sure.recall_bound >= 0.9 and sure.confidence == 0.9
+  assert sure.handle_recall > plain.handle_recall
+  assert sure.volume_ratio > plain.volume_ratio
+  recalls = np.array([1.0, 0.9, 0.8, 1.0])
+  assert sweeps.recall_bound(recalls, 0.0) == pytest.approx(0.925)
+  assert 0.8 <= sweeps.recall_bound(recalls, 0.9) < 0.925
+
+
 def test_safe_point_falls_back_to_highest_recall_and_says_so():
   outputs = _outputs()
   safe = sweeps.safe_point(outputs, (0.5,), (0.65, 0.7), target=0.95)
