@@ -5,6 +5,7 @@
 #   bash experiments/default_models.sh data   # ~15 min: train/val/test + stress
 #   STEPS=3800 bash experiments/default_models.sh train  # both at once, ~93 min
 #   STEPS=6800 bash experiments/default_models.sh train  # resumes, ~77 min
+#   STEPS=10000 bash experiments/default_models.sh train # resumes, ~70 min
 #   bash experiments/default_models.sh tune   # thresholds on val, into runs/
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
@@ -12,7 +13,7 @@
 # cosine schedule stretched to the new STEPS (a warm restart; the resume
 # keeps the optimizer, the data stream and the best score so far). The
 # committed models ran 3,800 steps, then 450 with STEPS=7600, then
-# STEPS=6800 to the end (docs/default_models.md).
+# STEPS=6800 to the end, then STEPS=10000 (docs/default_models.md).
 #
 # then copy runs/<head>/model_best.{npz,json} to jaxsc/assets/models/<head>.*
 # (docs/default_models.md has the tables this makes).
