@@ -9,6 +9,11 @@ occupied and uncertain regions, meshes included, compiled functions warm.
 level on the host or as one device program (`Settings.device_multires`),
 compiled functions warm; `host_syncs_per_batch_b*_*`: how often one batch
 waited on the device (`timings["host_syncs"]`).
+`complete_views_per_s_b64_host`: 64 views at batch 64, host refinement
+(the device program's buffers at that batch are not timed).
+`complete_views_per_s_b{1,16}_gradient`: 16 views at batch 1 and 16 with
+the committed binary model and the gradient rule (the exact gradient near
+the surfaces), host refinement.
 A new `jaxsc complete` process, cold and with a warm compilation cache, is
 `bm_process.py`'s.
 
@@ -42,6 +47,7 @@ from jaxsc.data import augment  # noqa: E402
 RESOLUTION = 128
 BATCH = 16
 BATCHES = (1, 4, 16)
+WIDE_BATCH = 64
 QUICK_ENV = "JAXSC_BENCH_QUICK"
 
 
@@ -99,6 +105,24 @@ def throughput(model, items: list[dict], resolution: int, batches,
   return records
 
 
+def _host_throughput(model, items: list[dict], batches, config: dict,
+                     suffix: str, **options) -> list[dict]:
+  """`complete_views_per_s_b<b>_<suffix>`: `items` through `complete_many`
+  at each batch size, host refinement, after a compiling pass."""
+  records = []
+  for batch in batches:
+    kwargs = dict(batch_size=batch, resolution=RESOLUTION, **options)
+    model.complete_many(items, **kwargs)  # compiles this batch size
+    start = time.perf_counter()
+    model.complete_many(items, **kwargs)
+    seconds = time.perf_counter() - start
+    records.append(common.record(
+      f"complete_views_per_s_b{batch}_{suffix}", len(items) / seconds,
+      "views/s", False, dict(config, batch_size=batch, views=len(items),
+                             path="host", resolution=RESOLUTION)))
+  return records
+
+
 def _quick() -> list[dict]:
   """The smoke test of `JAXSC_BENCH_QUICK=1`."""
   from jaxsc import completion
@@ -132,6 +156,15 @@ def run() -> list[dict]:
                                   resolution=RESOLUTION),
       warmup=1, iters=1)
     paths = throughput(model, items, RESOLUTION, BATCHES, config)
+    paths += _host_throughput(model, _views(WIDE_BATCH), (WIDE_BATCH,),
+                              config, "host")
+    from jaxsc import completion
+
+    binary = completion.load_model("binary")
+    paths += _host_throughput(
+      binary, items, (1, BATCH),
+      dict(config, method="gradient", model="committed binary"), "gradient",
+      method="gradient")
   return paths + [
     common.record("complete_view_s", single, "s", True, config),
     common.record("complete_views_per_s_b16", BATCH / batched, "views/s",
