@@ -13,7 +13,7 @@ waited on the device (`timings["host_syncs"]`).
 (the device program's buffers at that batch are not timed).
 `complete_views_per_s_b{1,16}_gradient`: 16 views at batch 1 and 16 with
 the committed binary model and the gradient rule (the exact gradient near
-the surfaces), host refinement.
+the surfaces), host refinement; both with their `host_syncs_per_batch_*`.
 A new `jaxsc complete` process, cold and with a warm compilation cache, is
 `bm_process.py`'s.
 
@@ -78,15 +78,22 @@ def _refining_on(model, device: bool, capacity: float | None) -> None:
   model.settings = patched
 
 
+# Record label -> whether the multiresolution refinement runs on the device.
+PATHS = {"host": False, "device": True}
+
+
 def throughput(model, items: list[dict], resolution: int, batches,
-               config: dict, capacity: float | None = None) -> list[dict]:
-  """Views per second and host syncs per batch, host vs device refinement
-  (module docstring); the paths taken in turns for each batch size."""
+               config: dict, capacity: float | None = None,
+               paths: dict[str, bool] = PATHS, **settings) -> list[dict]:
+  """Views per second and host syncs per batch, for each refinement path
+  of `paths` (module docstring), taken in turns for each batch size;
+  `settings` go to `complete_many` (e.g. the method)."""
   records = []
   for batch in batches:
-    for path in ("host", "device"):
-      _refining_on(model, path == "device", capacity)
-      options = dict(batch_size=batch, resolution=resolution)
+    for label, device in paths.items():
+      path = "device" if device else "host"
+      _refining_on(model, device, capacity)
+      options = dict(batch_size=batch, resolution=resolution, **settings)
       model.complete_many(items, **options)  # compiles this batch size
       start = time.perf_counter()
       results = model.complete_many(items, **options)
@@ -97,29 +104,11 @@ def throughput(model, items: list[dict], resolution: int, batches,
       cfg = dict(config, batch_size=batch, views=len(items), path=path,
                  resolution=resolution, multires_fallbacks=fallbacks)
       records += [
-        common.record(f"complete_views_per_s_b{batch}_{path}",
+        common.record(f"complete_views_per_s_b{batch}_{label}",
                       len(items) / seconds, "views/s", False, cfg),
-        common.record(f"host_syncs_per_batch_b{batch}_{path}", syncs,
+        common.record(f"host_syncs_per_batch_b{batch}_{label}", syncs,
                       "syncs", True, cfg)]
   del model.settings
-  return records
-
-
-def _host_throughput(model, items: list[dict], batches, config: dict,
-                     suffix: str, **options) -> list[dict]:
-  """`complete_views_per_s_b<b>_<suffix>`: `items` through `complete_many`
-  at each batch size, host refinement, after a compiling pass."""
-  records = []
-  for batch in batches:
-    kwargs = dict(batch_size=batch, resolution=RESOLUTION, **options)
-    model.complete_many(items, **kwargs)  # compiles this batch size
-    start = time.perf_counter()
-    model.complete_many(items, **kwargs)
-    seconds = time.perf_counter() - start
-    records.append(common.record(
-      f"complete_views_per_s_b{batch}_{suffix}", len(items) / seconds,
-      "views/s", False, dict(config, batch_size=batch, views=len(items),
-                             path="host", resolution=RESOLUTION)))
   return records
 
 
@@ -156,15 +145,15 @@ def run() -> list[dict]:
                                   resolution=RESOLUTION),
       warmup=1, iters=1)
     paths = throughput(model, items, RESOLUTION, BATCHES, config)
-    paths += _host_throughput(model, _views(WIDE_BATCH), (WIDE_BATCH,),
-                              config, "host")
+    paths += throughput(model, _views(WIDE_BATCH), RESOLUTION,
+                        (WIDE_BATCH,), config, paths={"host": False})
     from jaxsc import completion
 
     binary = completion.load_model("binary")
-    paths += _host_throughput(
-      binary, items, (1, BATCH),
-      dict(config, method="gradient", model="committed binary"), "gradient",
-      method="gradient")
+    paths += throughput(
+      binary, items, RESOLUTION, (1, BATCH),
+      dict(config, method="gradient", model="committed binary"),
+      paths={"gradient": False}, method="gradient")
   return paths + [
     common.record("complete_view_s", single, "s", True, config),
     common.record("complete_views_per_s_b16", BATCH / batched, "views/s",

@@ -377,7 +377,7 @@ def _complete_locked(model, paths, kwargs, log) -> int:
              if tally.count("skipped") else "")
   log.info(f"done: {tally.count('done')} of {len(mine)} input(s) "
            f"completed{skipped}")
-  return 0 if tally.count("failed") == 0 and not failed else 1
+  return 1 if failed else 0
 
 
 def _write_summary(paths, names, tally: summary.Tally, index: int,
@@ -393,8 +393,9 @@ def _write_summary(paths, names, tally: summary.Tally, index: int,
     processes.barrier("jaxsc complete: parts read")
   if index == 0:
     summary.write(out / SUMMARY, paths, names, merged, processes=count)
-    summary.remove_parts(out, count if count > 1 else 0)
-  return any(value == "failed" for value in merged.status.values())
+    if count > 1:
+      summary.remove_parts(out, count)
+  return merged.count("failed") > 0
 
 
 def complete_paths(model, paths, names, kwargs, log, tally: summary.Tally,
