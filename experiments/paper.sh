@@ -2,18 +2,26 @@
 # The paper's experiments on the committed models (docs/paper_results.md):
 #
 #   bash experiments/default_models.sh data    # the datasets, if not there
-#   bash experiments/paper.sh eval      # both view distributions, ~35 min
+#   bash experiments/paper.sh eval      # novel instances, both view sets, ~40 min
+#   bash experiments/paper.sh data_views  # new views of every object, ~18 min
+#   bash experiments/paper.sh eval_views  # novel views, both view sets, ~40 min
 #   bash experiments/paper.sh tables    # docs/paper/tables.{md,json}
 #   bash experiments/paper.sh figures   # docs/paper/*.png
 #
 # The four methods are the committed models by name (trinary, binary with
 # the gradient rule, dropout, vae), each at its IoU-tuned thresholds; the
-# baselines are trained and tuned by experiments/baselines.sh. Novel
-# instances (the test objects) are evaluated twice: on test views drawn
-# from the uniform view distribution (the paper's) and on all test views
-# (ours: half from the side opposite the handle). The novel-view protocol
-# needs models trained on its split, which we have not trained
-# (docs/paper_results.md).
+# baselines are trained and tuned by experiments/baselines.sh. Each
+# protocol is evaluated twice: on test views drawn from the uniform view
+# distribution (the paper's) and on all test views (ours: half from the
+# side opposite the handle).
+#
+# Novel instances are the test objects, never trained on. Novel views are
+# new views of the objects the models were trained on: data_views
+# regenerates the dataset from the same seed with 10 views per object
+# instead of 8, which leaves every object, its query points and its first
+# 8 views as they were (the models' training views) and adds views 8 and 9,
+# the novel-view test split (--view_split 0.8,0,0.2). eval_views scores
+# those of the novel-instance training objects (--objects=train).
 #
 # DATA and RUNS (default data/, runs/) say where the datasets and runs go.
 set -euo pipefail
@@ -42,10 +50,29 @@ case "${1:-}" in
       > "$RUNS/paper_instance_ours.log" 2>&1 &
     wait
     ;;
+  data_views)
+    jaxsc data -o "$DATA/vessels_views" --family vessels --num_objects 600 \
+      --views_per_object 10 --view_split 0.8,0,0.2 --workers 2 --quiet
+    ;;
+  eval_views)
+    common=("${models[@]}" --dataset="$DATA/vessels_views" --protocol=view
+            --split=test --objects=train --operating_point=iou
+            --uncertain_cells=32 --quiet)
+    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=uniform \
+      --max_views="${UNIFORM_VIEWS:-120}" \
+      --output="$RUNS/paper/view_uniform" \
+      > "$RUNS/paper_view_uniform.log" 2>&1 &
+    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=all \
+      --max_views="${ALL_VIEWS:-160}" --output="$RUNS/paper/view_ours" \
+      > "$RUNS/paper_view_ours.log" 2>&1 &
+    wait
+    ;;
   tables)
     python experiments/paper_tables.py \
       --eval=instance_uniform="$RUNS/paper/instance_uniform" \
       --eval=instance_ours="$RUNS/paper/instance_ours" \
+      --eval=view_uniform="$RUNS/paper/view_uniform" \
+      --eval=view_ours="$RUNS/paper/view_ours" \
       --output="$OUT/tables.md"
     ;;
   figures)
@@ -62,7 +89,7 @@ case "${1:-}" in
     done
     ;;
   *)
-    echo "usage: $0 eval|tables|figures" >&2
+    echo "usage: $0 eval|data_views|eval_views|tables|figures" >&2
     exit 2
     ;;
 esac

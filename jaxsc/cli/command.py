@@ -294,11 +294,27 @@ class SplitFlags:
   seed: flags.FlagHolder
   quiet: flags.FlagHolder
   views: flags.FlagHolder
+  objects: flags.FlagHolder
+
+  def selection(self) -> dict:
+    """`view_batches`' view selection keywords: `distribution`, `objects`."""
+    return {"distribution": self.views.value,
+            "objects": None if self.objects.value == "all"
+            else self.objects.value}
+
+  def describe(self) -> str:
+    """The selection in words, after "N of M views"."""
+    text = ("" if self.views.value == "all"
+            else f" drawn from the {self.views.value} distribution")
+    if self.objects.value != "all":
+      text += f" of the novel-instance {self.objects.value} objects"
+    return text
 
 
 def define_split_flags(command: Command, *, split: str) -> SplitFlags:
   """Defines `--dataset --protocol --split --output --max_views
-  --batch_size --augment --seed --views` (`jaxsc evaluate`, `jaxsc sweep`).
+  --batch_size --augment --seed --views --objects` (`jaxsc evaluate`,
+  `jaxsc sweep`).
 
   Args:
     command: the command.
@@ -328,7 +344,12 @@ def define_split_flags(command: Command, *, split: str) -> SplitFlags:
                  "which views of the split: all, or only those drawn from "
                  "the uniform view distribution (the paper's) or from the "
                  "handle-hidden one", enum_values=["all", "uniform",
-                                                   "hidden"]))
+                                                   "hidden"]),
+    objects=define("enum", "objects", "all",
+                   "only the views of the objects of this novel-instance "
+                   "split; --protocol=view --objects=train: new views of "
+                   "the objects a novel-instance model was trained on",
+                   enum_values=["all", "train", "val", "test"]))
 
 
 def split_views(split_flags: SplitFlags, log: Callable[[str], None]
@@ -342,7 +363,7 @@ def split_views(split_flags: SplitFlags, log: Callable[[str], None]
   try:
     total = len(views.split_positions(
       split_flags.dataset.value, protocol, split_flags.split.value,
-      split_flags.views.value))
+      **split_flags.selection()))
   except DatasetError as err:
     log(f"error: --dataset: {err}")
     return None
@@ -350,7 +371,6 @@ def split_views(split_flags: SplitFlags, log: Callable[[str], None]
   if not views:
     log(f"error: --dataset {split_flags.dataset.value}: the {protocol} "
         f"{split_flags.split.value} split holds no view"
-        + ("" if split_flags.views.value == "all" else
-           f" drawn from the {split_flags.views.value} distribution"))
+        + split_flags.describe())
     return None
   return protocol, total, views

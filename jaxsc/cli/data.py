@@ -59,13 +59,31 @@ _REQUIRE_HANDLE = _define(
   "bool", "require_handle", True, "procedural: only mugs with a handle")
 _VERIFY = _define(
   "bool", "verify", False, "only check an existing dataset's shards")
+_VIEW_SPLIT = _define(
+  "list", "view_split", ["0.8", "0.1", "0.1"],
+  "train,val,test fractions of each object's views in the novel-view "
+  "protocol (e.g. 0.8,0,0.2 with --views_per_object=10 keeps views 0-7 "
+  "for training and makes views 8-9 the test views)")
 _PROGRESS = _define("bool", "progress", True,
                     "show a progress bar (not with --quiet)")
+
+
+def _view_split() -> tuple[float, float, float]:
+  try:
+    fractions = tuple(float(v) for v in _VIEW_SPLIT.value)
+  except ValueError:
+    raise ValueError(f"--view_split: expected three numbers, got "
+                     f"{','.join(_VIEW_SPLIT.value)!r}") from None
+  if len(fractions) != 3:
+    raise ValueError(f"--view_split: expected three fractions (train, val, "
+                     f"test), got {len(fractions)}")
+  return fractions
 
 
 def _config() -> dataset.DatasetConfig:
   return dataset.DatasetConfig(
     num_objects=_NUM_OBJECTS.value, views_per_object=_VIEWS.value,
+    view_split=_view_split(),
     seed=_SEED.value, mesh_dir=_MESH_DIR.value, up=_UP.value,
     family=_FAMILY.value, family_split=_FAMILY_SPLIT.value,
     require_handle=_REQUIRE_HANDLE.value,

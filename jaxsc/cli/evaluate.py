@@ -180,7 +180,7 @@ def evaluate() -> int:
           uncertain_cells=_UNCERTAIN_CELLS.value,
           max_views=_DATA.max_views.value,
           batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
-          seed=_DATA.seed.value, distribution=_DATA.views.value,
+          seed=_DATA.seed.value, **_DATA.selection(),
           truths=truths, progress=bar.update)
       except DatasetError as err:
         log(f"error: --dataset: {err}")
@@ -198,9 +198,7 @@ def evaluate() -> int:
                      "views": len(column_rows)}
   info = {"dataset": _DATA.dataset.value,
           "protocol": protocol, "split": _DATA.split.value,
-          "views": f"{num_views} of {total}"
-          + ("" if _DATA.views.value == "all"
-             else f" drawn from the {_DATA.views.value} distribution"),
+          "views": f"{num_views} of {total}" + _DATA.describe(),
           "mesh grid": f"{_RESOLUTION.value}^3"
           + (" multiresolution" if _MULTIRES.value else " dense"),
           "chamfer": (f"{_CHAMFER_SAMPLES.value} samples per surface"

@@ -165,7 +165,7 @@ def sweep() -> int:
         batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
         seed=_DATA.seed.value, target=_SAFE_RECALL.value,
         confidence=_SAFE_CONFIDENCE.value,
-        distribution=_DATA.views.value, progress=bar.update)
+        **_DATA.selection(), progress=bar.update)
     except DatasetError as err:
       log(f"error: --dataset: {err}")
       return 1
@@ -186,7 +186,8 @@ def sweep() -> int:
   # in committed model files.
   tuned_on = {"dataset": _DATA.dataset.value,
               "protocol": protocol, "split": _DATA.split.value,
-              "view_distribution": _DATA.views.value}
+              "view_distribution": _DATA.views.value,
+              "objects": _DATA.objects.value}
   atomic.write_text(out / "sweep.json", json.dumps(
     {**summary, **tuned_on, "model": model.id}, indent=1) + "\n")
   tau, tau_u = result.best

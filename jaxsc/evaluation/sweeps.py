@@ -91,6 +91,7 @@ def collect_outputs(model: completion.Model, root: str, *,
                     augment: bool = True, seed: int = 0,
                     carve: bool | None = None,
                     distribution: str = "all",
+                    objects: str | None = None,
                     progress: Callable[[int], None] | None = None
                     ) -> PointOutputs:
   """Runs the network once over a split's views for a threshold sweep.
@@ -110,6 +111,10 @@ def collect_outputs(model: completion.Model, root: str, *,
     seed: seeds the inputs and the sampling.
     carve: leave the seen-free queries out of the uncertain region, as
       `jaxsc complete --carve` does; default the settings' (off).
+    distribution: only the views drawn from this view distribution
+      (`views.split_positions`).
+    objects: only the views of this novel-instance split's objects
+      (`views.split_positions`).
     progress: called with the number of views done after each batch.
 
   Returns:
@@ -134,7 +139,8 @@ def collect_outputs(model: completion.Model, root: str, *,
   for batch in views.view_batches(root, protocol, split, config,
                                   max_views=max_views, batch_size=batch_size,
                                   max_queries=max_queries,
-                                  distribution=distribution):
+                                  distribution=distribution,
+                                  objects=objects):
     encoded = model.encode_views(batch.cloud, settings, fields=fields)
     outputs = views.query_outputs(model, fields, encoded.state,
                                   batch.queries)
@@ -365,7 +371,7 @@ def sweep_split(model: completion.Model, root: str, *,
     confidence: see `safe_point`.
     **kwargs: `collect_outputs` keyword arguments (protocol, split,
       max_views, max_queries, batch_size, augment, seed, distribution,
-      progress).
+      objects, progress).
 
   Returns:
     The `SweepResult`.

@@ -90,7 +90,8 @@ VIEW_DISTRIBUTIONS = ("all", "uniform", "hidden")
 
 
 def split_positions(root: str, protocol: str, split: str,
-                    distribution: str = "all") -> np.ndarray:
+                    distribution: str = "all",
+                    objects: str | None = None) -> np.ndarray:
   """Positions, in the split's order, of its views from `distribution`.
 
   Args:
@@ -98,6 +99,10 @@ def split_positions(root: str, protocol: str, split: str,
     protocol: "view", "instance" or a full protocol name.
     split: "train", "val" or "test".
     distribution: one of `VIEW_DISTRIBUTIONS`.
+    objects: keep only the views of the objects of this novel-instance
+      split ("train", "val", "test"), or None for every object. With the
+      novel-view protocol, "train" gives new views of the objects that a
+      novel-instance model was trained on.
 
   Returns:
     `(k,)` int64 positions into the split's views, ascending.
@@ -105,13 +110,20 @@ def split_positions(root: str, protocol: str, split: str,
   if distribution not in VIEW_DISTRIBUTIONS:
     raise ValueError(f"distribution must be one of {VIEW_DISTRIBUTIONS}, "
                      f"got {distribution!r}")
+  if objects is not None and objects not in dataset_lib.SPLITS:
+    raise ValueError(f"objects must be None or one of {dataset_lib.SPLITS}, "
+                     f"got {objects!r}")
   dataset = dataset_lib.Dataset(root)
   indices = dataset.split(protocol_name(protocol), split)
-  if distribution == "all":
-    return np.arange(len(indices), dtype=np.int64)
-  hidden = np.array([generation.drawn_hidden(dataset.config, int(i))
-                     for i in indices], bool)
-  return np.flatnonzero(hidden if distribution == "hidden" else ~hidden)
+  keep = np.ones(len(indices), bool)
+  if objects is not None:
+    owned = dataset.manifest["splits"]["novel_instance"][objects]["objects"]
+    keep &= np.isin(indices // dataset.views_per_object, owned)
+  if distribution != "all":
+    hidden = np.array([generation.drawn_hidden(dataset.config, int(i))
+                       for i in indices], bool)
+    keep &= hidden if distribution == "hidden" else ~hidden
+  return np.flatnonzero(keep)
 
 
 def select_views(num_views: int, max_views: int | None) -> np.ndarray:
@@ -197,7 +209,8 @@ def view_batches(root: str, protocol: str, split: str,
                  config: pipeline.PipelineConfig, *,
                  max_views: int | None = None, batch_size: int = 4,
                  max_queries: int | None = None,
-                 distribution: str = "all") -> Iterator[ViewBatch]:
+                 distribution: str = "all",
+                 objects: str | None = None) -> Iterator[ViewBatch]:
   """The views of a split in batches of `batch_size`.
 
   Args:
@@ -211,6 +224,8 @@ def view_batches(root: str, protocol: str, split: str,
       is random), or None for all.
     distribution: the views drawn from which view distribution
       (`split_positions`); `max_views` spreads over those.
+    objects: only the views of this novel-instance split's objects
+      (`split_positions`).
 
   Yields:
     `ViewBatch`es.
@@ -220,7 +235,7 @@ def view_batches(root: str, protocol: str, split: str,
                      f"{batch_size!r}")
   ds = pipeline.evaluation_dataset(root, protocol_name(protocol), split,
                                    config)
-  candidates = split_positions(root, protocol, split, distribution)
+  candidates = split_positions(root, protocol, split, distribution, objects)
   positions = candidates[select_views(len(candidates), max_views)]
   for start in range(0, len(positions), batch_size):
     elements = [_truncate(ds[int(p)], max_queries)
@@ -277,6 +292,7 @@ def evaluate_views(model: completion.Model, root: str, *,
                    max_views: int | None = None, batch_size: int = 4,
                    augment: bool = True, seed: int = 0,
                    distribution: str = "all",
+                   objects: str | None = None,
                    truths: Truths | None = None,
                    progress: Callable[[int], None] | None = None
                    ) -> list[dict]:
@@ -306,6 +322,8 @@ def evaluate_views(model: completion.Model, root: str, *,
     seed: seeds the inputs (with each view's index) and the sampling.
     distribution: only the views drawn from this view distribution
       (`split_positions`).
+    objects: only the views of this novel-instance split's objects
+      (`split_positions`).
     truths: the dataset's ground truths (`make_truths`), shared by the
       calls that score several models on the same views; default fresh
       ones.
@@ -333,7 +351,7 @@ def evaluate_views(model: completion.Model, root: str, *,
   rows = []
   for batch in view_batches(root, protocol, split, config,
                             max_views=max_views, batch_size=batch_size,
-                            distribution=distribution):
+                            distribution=distribution, objects=objects):
     clock = time.perf_counter()
     if chamfer:
       encoded = grids = model.region_grids(batch.cloud, settings)

@@ -177,3 +177,16 @@ def test_ctrl_c_is_one_line_and_status_130(capsys):
   assert exit_.value.code == command.INTERRUPTED == 130
   err = capsys.readouterr().err
   assert err.strip() == "jaxsc probe: interrupted" and "Traceback" not in err
+
+
+@pytest.mark.parametrize("value, problem", [
+  ("0.5,0.5", "expected three fractions"),
+  ("0.8,0.1,x", "expected three numbers"),
+  ("0.8,0.1,0.2", "summing to 1"),
+])
+def test_data_refuses_a_bad_view_split(value, problem, capsys, tmp_path,
+                                       monkeypatch):
+  monkeypatch.chdir(tmp_path)
+  assert _run("data", "-o", "ds", f"--view_split={value}") == 2
+  assert problem in _one_usage_line("data", capsys.readouterr().err)
+  assert os.listdir(tmp_path) == []

@@ -67,3 +67,40 @@ def test_second_writer_of_a_folder_is_refused(tmp_path):
   manifest = generation.write_dataset(root, config, workers=1,
                                       progress=False)
   assert manifest["complete"]
+
+
+def test_more_views_per_object_keep_the_first_views(tmp_path):
+  """A dataset regenerated with more views per object (same seed) holds the
+  same objects, queries and first views: its extra views are new views of
+  the objects a model was trained on (the novel-view protocol)."""
+  import numpy as np
+
+  from jaxsc.evaluation import views
+
+  few = queries.QueryConfig(num_uniform=300, num_surface=0)
+  small = DatasetConfig(num_objects=3, views_per_object=1, seed=5,
+                        queries=few)
+  large = DatasetConfig(num_objects=3, views_per_object=2, seed=5,
+                        view_split=(0.5, 0.0, 0.5), queries=few)
+  roots = [str(tmp_path / name) for name in ("small", "large")]
+  for root, config in zip(roots, (small, large), strict=True):
+    generation.write_dataset(root, config, workers=1, progress=False)
+  a, b = (dataset.Dataset(root) for root in roots)
+  for name in dataset.SPLITS:
+    assert (a.manifest["splits"]["novel_instance"][name]["objects"]
+            == b.manifest["splits"]["novel_instance"][name]["objects"])
+  for obj in range(3):
+    np.testing.assert_array_equal(a.object(obj).queries, b.object(obj).queries)
+    va, vb = a.view(obj), b.view(obj * 2)
+    np.testing.assert_array_equal(va.points, vb.points)
+    np.testing.assert_array_equal(va.uncertain, vb.uncertain)
+  # The novel-view test split is the second view of every object; --objects
+  # keeps those of one novel-instance split.
+  np.testing.assert_array_equal(b.split("novel_view", "test"), [1, 3, 5])
+  train = b.manifest["splits"]["novel_instance"]["train"]["objects"]
+  positions = views.split_positions(roots[1], "view", "test", objects="train")
+  np.testing.assert_array_equal(
+    b.split("novel_view", "test")[positions], [2 * o + 1 for o in train])
+  assert len(train) == 1
+  with pytest.raises(ValueError, match="objects"):
+    views.split_positions(roots[1], "view", "test", objects="seen")
