@@ -14,6 +14,12 @@ waited on the device (`timings["host_syncs"]`).
 `complete_views_per_s_b{1,16}_gradient`: 16 views at batch 1 and 16 with
 the committed binary model and the gradient rule (the exact gradient near
 the surfaces), host refinement; both with their `host_syncs_per_batch_*`.
+`complete_views_per_s_b{1,4,16}_{pipelined,serial}`: the same 16 views
+with the two-stage pipeline (one `complete_many` call: a batch's marching
+cubes run in a thread while the next batch's fields are computed) and
+without it (one call per batch), host refinement, in turns;
+`pipeline_speedup_b*` their ratio; `device_idle_fraction_b*_*` the share
+of the wall time outside `Model.region_grids` (the batch's device stage).
 A new `jaxsc complete` process, cold and with a warm compilation cache, is
 `bm_process.py`'s.
 
@@ -112,6 +118,65 @@ def throughput(model, items: list[dict], resolution: int, batches,
   return records
 
 
+class _FieldsClock:
+  """Seconds `model` spent computing fields (`Model.region_grids`, the
+  batch's device stage): the rest of a run's wall time the device idles."""
+
+  def __init__(self, model):
+    self.model, self.seconds = model, 0.0
+
+  def __enter__(self):
+    fields = type(self.model).region_grids
+
+    def timed(*args, **kwargs):
+      start = time.perf_counter()
+      try:
+        return fields(self.model, *args, **kwargs)
+      finally:
+        self.seconds += time.perf_counter() - start
+
+    self.model.region_grids = timed
+    return self
+
+  def __exit__(self, *exc):
+    del self.model.region_grids
+
+
+def pipelining(model, items: list[dict], resolution: int, batches,
+               config: dict) -> list[dict]:
+  """Views per second and the device-idle fraction with the two-stage
+  pipeline (`complete_many` over every view: a batch meshes while the next
+  one's fields run) and without (one `complete_many` call per batch), in
+  turns, host refinement; `pipeline_speedup_b*` is their ratio."""
+  records = []
+  for batch in batches:
+    options = dict(batch_size=batch, resolution=resolution)
+    model.complete_many(items[:batch], **options)  # compiles this batch size
+    rates = {}
+    for label in ("pipelined", "serial"):
+      chunks = ([items] if label == "pipelined" else
+                [items[i:i + batch] for i in range(0, len(items), batch)])
+      with _FieldsClock(model) as clock:
+        start = time.perf_counter()
+        for chunk in chunks:
+          model.complete_many(chunk, **options)
+        seconds = time.perf_counter() - start
+      rates[label] = len(items) / seconds
+      cfg = dict(config, batch_size=batch, views=len(items), path="host",
+                 resolution=resolution, pipeline=label)
+      records += [
+        common.record(f"complete_views_per_s_b{batch}_{label}",
+                      rates[label], "views/s", False, cfg),
+        common.record(f"device_idle_fraction_b{batch}_{label}",
+                      max(0.0, 1.0 - clock.seconds / seconds), "fraction",
+                      True, cfg)]
+    records.append(common.record(
+      f"pipeline_speedup_b{batch}", rates["pipelined"] / rates["serial"],
+      "x", False, dict(config, batch_size=batch, views=len(items),
+                       resolution=resolution)))
+  return records
+
+
 def _quick() -> list[dict]:
   """The smoke test of `JAXSC_BENCH_QUICK=1`."""
   from jaxsc import completion
@@ -122,8 +187,9 @@ def _quick() -> list[dict]:
       metadata={"num_points": 256})
     model = completion.load_model(path)
     # Full buffers: a random model's noisy field overflows the default's.
-    return throughput(model, _views(4), 64, (1, 4),
-                      {"model": "tiny random", "quick": True}, 1.0)
+    config = {"model": "tiny random", "quick": True}
+    return (throughput(model, _views(4), 64, (1, 4), config, 1.0)
+            + pipelining(model, _views(4), 64, (1, 2), config))
 
 
 def run() -> list[dict]:
@@ -145,6 +211,7 @@ def run() -> list[dict]:
                                   resolution=RESOLUTION),
       warmup=1, iters=1)
     paths = throughput(model, items, RESOLUTION, BATCHES, config)
+    paths += pipelining(model, items, RESOLUTION, (1, 4, BATCH), config)
     paths += throughput(model, _views(WIDE_BATCH), RESOLUTION,
                         (WIDE_BATCH,), config, paths={"host": False})
     from jaxsc import completion

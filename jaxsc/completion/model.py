@@ -12,7 +12,9 @@ The pipeline of one view: `prepare` (cleanup, gravity-aligned frame,
 resampling, net frame, as in training) -> `grids` (encode, the occupied
 and uncertain fields of the method on a dense or multiresolution grid) ->
 marching cubes and components -> `CompletionResult` in the caller's frame
-and units.
+and units. Over many views it runs in two stages: a batch's marching cubes
+run in a worker thread while the next batch is prepared and its fields
+computed (`iter_complete`).
 
 Model files are `jaxsc.models.params_io` `.npz` files (never unpickled).
 Beside `model.npz`, an optional `model.json` holds what training does not
@@ -24,6 +26,7 @@ it, a training run's `config.json` beside the file gives `num_points`.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import hashlib
 import json
@@ -365,40 +368,63 @@ class Model:
       raise ValueError(f"batch_size must be a positive integer, got "
                        f"{batch_size!r}")
     settings = self.settings(**options)
-    batch = []
-    for index, item in enumerate(inputs):
-      # A generator per view: a view's subsample and RANSAC do not depend
-      # on its place in the batch.
-      rng = np.random.default_rng(settings.seed)
-      try:
-        batch.append((index, prepare_view(to_capture(item, units),
-                                          settings, self.num_points, rng)))
-      except InputError as err:
-        if not return_errors:
-          raise
-        yield index, err
-      if len(batch) == batch_size:
-        yield from self._emit(batch, settings, batch_size)
-        batch = []
-    if batch:
-      yield from self._emit(batch, settings, batch_size)
+    batch, meshing = [], None
+    # One meshing thread: a batch's marching cubes (host) overlap the next
+    # batch's preparation and fields (device), so the device waits less.
+    with concurrent.futures.ThreadPoolExecutor(
+        1, thread_name_prefix="jaxsc-meshing") as pool:
+      for index, item in enumerate(inputs):
+        # A generator per view: a view's subsample and RANSAC do not
+        # depend on its place in the batch.
+        rng = np.random.default_rng(settings.seed)
+        try:
+          batch.append((index, prepare_view(to_capture(item, units),
+                                            settings, self.num_points, rng)))
+        except InputError as err:
+          if not return_errors:
+            raise
+          yield index, err
+        if len(batch) == batch_size:
+          meshing = yield from self._advance(pool, batch, settings,
+                                             batch_size, meshing)
+          batch = []
+      if batch:
+        meshing = yield from self._advance(pool, batch, settings, batch_size,
+                                           meshing)
+      if meshing is not None:
+        yield from meshing.result()
 
-  def _emit(self, batch, settings: Settings, batch_size: int):
-    results = self._run([view for _, view in batch], settings, batch_size)
-    for (index, _), result in zip(batch, results, strict=True):
-      yield index, result
+  def _advance(self, pool: concurrent.futures.Executor, batch: list,
+               settings: Settings, batch_size: int,
+               previous: concurrent.futures.Future | None
+               ) -> Iterator[tuple[int, CompletionResult]]:
+    """Computes a batch's fields while the previous batch meshes in `pool`,
+    hands this batch's meshing to `pool`, then yields the previous batch's
+    `(index, result)`s; returns this batch's meshing future."""
+    views = [view for _, view in batch]
+    fields = self._batch_fields(views, settings, batch_size)
+    future = pool.submit(self._mesh, batch, fields, settings)
+    if previous is not None:
+      yield from previous.result()
+    return future
 
-  def _run(self, views: list[PreparedView], settings: Settings,
-           batch_size: int) -> list[CompletionResult]:
-    """Encodes, evaluates and meshes one batch of prepared views."""
+  def _batch_fields(self, views: list[PreparedView], settings: Settings,
+                    batch_size: int) -> grids.RegionGrids:
+    """Both fields of one batch of prepared views, padded to `batch_size`
+    by repeating the last (one compiled shape for every batch)."""
     padded = views + [views[-1]] * (batch_size - len(views))
     cloud = PointCloud(points=np.stack([v.cloud for v in padded]),
                        mask=np.stack([v.mask for v in padded]))
-    grids = self.region_grids(cloud, settings)
-    return [self._result(view, grids.occupied[i], grids.uncertain[i],
-                         grids.fields, settings,
-                         dict(grids.timings, batch_size=len(views)))
-            for i, view in enumerate(views)]
+    return self.region_grids(cloud, settings)
+
+  def _mesh(self, batch: list, fields: grids.RegionGrids,
+            settings: Settings) -> list[tuple[int, CompletionResult]]:
+    """`(index, result)` of each view of a batch, meshed from its fields."""
+    timings = dict(fields.timings, batch_size=len(batch))
+    return [(index, self._result(view, fields.occupied[i],
+                                 fields.uncertain[i], fields.fields,
+                                 settings, timings))
+            for i, (index, view) in enumerate(batch)]
 
   def encode_views(self, cloud: PointCloud, settings: Settings, *,
                    fields: methods.RegionFields | None = None

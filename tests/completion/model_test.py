@@ -6,6 +6,8 @@ fields' own quantiles so that every region compared is non-trivial.
 """
 
 import io
+import threading
+import time
 import zipfile
 
 import jax
@@ -179,6 +181,54 @@ def test_batches_match_single_views_and_compile_once(model, view, first,
   before = fields.occupied._cache_size()
   model.complete_many(items[:2] * 2, batch_size=2, resolution=RES)
   assert fields.occupied._cache_size() == before
+
+
+def test_meshing_overlaps_the_next_batchs_fields(model, view, first,
+                                                 monkeypatch):
+  events = []
+  fields_of, mesh = model_lib.Model.region_grids, model_lib.Model._result
+
+  def timed_fields(self, *args, **kwargs):
+    events.append(("fields", threading.current_thread().name,
+                   time.perf_counter()))
+    return fields_of(self, *args, **kwargs)
+
+  def slow_mesh(self, *args, **kwargs):
+    start = time.perf_counter()
+    time.sleep(0.3)
+    out = mesh(self, *args, **kwargs)
+    events.append(("mesh", threading.current_thread().name, start,
+                   time.perf_counter()))
+    return out
+
+  monkeypatch.setattr(model_lib.Model, "region_grids", timed_fields)
+  monkeypatch.setattr(model_lib.Model, "_result", slow_mesh)
+  items = [{"points": view.points_cam,
+            "camera_to_world": view.camera_to_world}] * 3
+  results = model.complete_many(items, batch_size=1, resolution=RES)
+  for result in results:
+    np.testing.assert_array_equal(result.labels, first.labels)
+    np.testing.assert_array_equal(result.occupied_mesh.faces,
+                                  first.occupied_mesh.faces)
+  fields = [e for e in events if e[0] == "fields"]
+  meshes = [e for e in events if e[0] == "mesh"]
+  assert len(fields) == len(meshes) == 3
+  assert all(name == threading.current_thread().name
+             for _, name, _ in fields)
+  assert all(name.startswith("jaxsc-meshing") for _, name, *_ in meshes)
+  # Batch 2's fields began while batch 1 was still being meshed.
+  assert fields[1][2] < meshes[0][3]
+  calls = []
+
+  def failing_mesh(self, *args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+      raise RuntimeError("meshing failed")
+    return mesh(self, *args, **kwargs)
+
+  monkeypatch.setattr(model_lib.Model, "_result", failing_mesh)
+  with pytest.raises(RuntimeError, match="meshing failed"):
+    model.complete_many(items, batch_size=1, resolution=RES)
 
 
 def test_batch_size_defaults_to_the_backends(model, view):
