@@ -53,6 +53,7 @@ run), 2 for a usage error.
 
 from __future__ import annotations
 
+import contextlib
 import pathlib
 import sys
 import time
@@ -425,20 +426,59 @@ def _watch_locked(model, kwargs, log) -> int:
   held."""
   from jaxsc.cli import watch
   from jaxsc.completion import result as result_lib
+  from jaxsc.io import rosbag
 
   atomic.remove_stale_folders(_OUTPUT.value)
   out, tally = pathlib.Path(_OUTPUT.value), summary.Tally()
   # One view at a time by default: a lone arrival padded to a batch
   # would cost a batch's time.
   batch_size = _BATCH_SIZE.value if _BATCH_SIZE.present else 1
+
+  def complete(name: str) -> bool:
+    return result_lib.is_complete(out / name, _formats(), _PREVIEW.value,
+                                  _GRASPS.value > 0)
+
+  @contextlib.contextmanager
+  def messages(path: pathlib.Path):
+    """A bag's selected messages, or None (logged) if it cannot serve
+    them; the bag is closed after the block (not left to the collector:
+    two open readers of a ROS 2 bag's database can lock each other)."""
+    try:
+      views = complete_inputs.bag_views(path, INPUTS)
+    except app.UsageError as err:
+      log.error(str(err))
+      yield None
+      return
+    try:
+      yield views
+    finally:
+      views[0].bag.close()
+
+  def is_done(path: pathlib.Path, name: str) -> bool:
+    if not rosbag.is_bag(path):
+      return complete(name)
+    with messages(path) as views:
+      return views is not None and all(complete(v.name) for v in views)
+
+  def complete_items(items: list) -> None:
+    # A bag is its messages; after a restart only those not yet complete.
+    with contextlib.ExitStack() as bags:
+      paths, names = [], []
+      for path, name in items:
+        if not rosbag.is_bag(path):
+          paths.append(path)
+          names.append(name)
+          continue
+        for view in bags.enter_context(messages(path)) or ():
+          if not complete(view.name):
+            paths.append(view)
+            names.append(view.name)
+      complete_paths(model, paths, names, kwargs, log, tally, batch_size)
+
   log.info(f"watching {_WATCH.value} with {model.id} "
            f"({kwargs['method'] or model.default_method}); Ctrl-C stops")
   return watch.watch(
-    _WATCH.value, lambda items: complete_paths(
-      model, [path for path, _ in items], [name for _, name in items],
-      kwargs, log, tally, batch_size),
-    is_done=lambda name: result_lib.is_complete(
-      out / name, _formats(), _PREVIEW.value, _GRASPS.value > 0),
+    _WATCH.value, complete_items, is_done=is_done,
     needs_sidecar=INPUTS.intrinsics.value is None,
     interval=_WATCH_INTERVAL.value, batch_size=batch_size, log=log)
 

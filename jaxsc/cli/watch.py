@@ -6,18 +6,24 @@ new input goes through the batch command's own path
 (`complete.complete_paths`) into OUT/<stem>/.
 
 Inputs are what a batch takes from a folder (`capture.folder_inputs`):
-point clouds and depth images; sidecars (`<stem>.json`), masks
+point clouds and depth images, and ROS bags (`.bag`, `.db3`, `.mcap`, or a
+ROS 2 bag folder holding `metadata.yaml`, which a ROS 2 recorder writes
+when it closes the bag), each message of --topic completed into
+OUT/<bag stem>_<index>/; sidecars (`<stem>.json`), masks
 (`<stem>_mask.*`), colour images and hidden files (`.name`, where writers
 keep their temporary files) are not. An input is read once it is whole:
-its size, modification time and inode, and those of its sidecar and mask,
-are the same at two polls in a row, and a depth image that takes its
-intrinsics from a sidecar (no --intrinsics) waits for the sidecar, up to
-`SIDECAR_WAIT_S`. Inputs present at the start are completed too. An input
-whose OUT/<stem>/ is complete is not redone, nor one completed earlier in
-the watch; one that failed is tried again when it (or its sidecar or
-mask) changes. Nothing in DIR is written, moved or deleted, and a symlink
-whose target lies outside DIR is not followed: such an input, or one
-whose sidecar or mask is such a link, is ignored with a warning.
+its size, modification time and inode, and those of its sidecar and mask
+(of every file in a bag folder), are the same at two polls in a row, and
+a depth image that takes its intrinsics from a sidecar (no --intrinsics)
+waits for the sidecar, up to `SIDECAR_WAIT_S`. Inputs present at the
+start are completed too. An input whose OUT/<stem>/ is complete (a bag:
+the folders of all its selected messages) is not redone, nor one
+completed earlier in the watch, and a bag seen again completes only its
+messages whose output is missing; one that failed is tried again when it
+(or its sidecar or mask) changes. Nothing in DIR is written, moved or
+deleted, and a symlink whose target lies outside DIR is not followed:
+such an input, or one whose sidecar or mask is such a link, is ignored
+with a warning.
 
 SIGINT (Ctrl-C) or SIGTERM ends the watch after the current view; a second
 one abandons that view (a result folder is written whole, so none is left
@@ -35,7 +41,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from jaxsc.io import camera, capture, depth
+from jaxsc.io import camera, capture, depth, rosbag
 
 # How long a depth image waits for the sidecar holding its intrinsics
 # before it is read anyway (and fails, saying why; it is retried when the
@@ -74,7 +80,8 @@ class Folder:
   """
 
   def __init__(self, folder: str | os.PathLike, *,
-               is_done: Callable[[str], bool], needs_sidecar: bool,
+               is_done: Callable[[pathlib.Path, str], bool],
+               needs_sidecar: bool,
                warn: Callable[[str, str], None],
                error: Callable[[str], None],
                sidecar_wait: float = SIDECAR_WAIT_S,
@@ -83,7 +90,8 @@ class Folder:
 
     Args:
       folder: the folder to watch.
-      is_done: whether an output folder name holds a complete result.
+      is_done: `is_done(input path, output name)`: whether the input's
+        output is complete (a bag's: the folders of all its messages).
       needs_sidecar: whether depth images take their intrinsics from a
         sidecar (no --intrinsics), so wait for it.
       warn: `warn(source, text)`, for files that are ignored.
@@ -111,13 +119,18 @@ class Folder:
       OSError: if the folder cannot be listed (it was removed).
     """
     with os.scandir(self.folder) as listing:
-      present = {entry.name for entry in listing}
+      present, folders = set(), set()
+      for entry in listing:
+        present.add(entry.name)
+        if entry.is_dir(follow_symlinks=False):
+          folders.add(entry.name)
     for name in set(self._entries) - present:
       self._forget(name)
     now = self._clock()
     ready = []
     for name in sorted(present):
-      if not is_input_name(name):
+      if not (is_bag_folder(self.folder / name) if name in folders
+              else is_input_name(name)):
         continue
       entry = self._entries.get(name)
       if entry is not None and entry.state in ("running", "done"):
@@ -156,7 +169,8 @@ class Folder:
                  f"the watched folder: ignored")
       return
     entry.output = self._claim(name)
-    if entry.output is not None and self._is_done(entry.output):
+    if entry.output is not None and self._is_done(self.folder / name,
+                                                  entry.output):
       entry.state = "done"
       self.skipped += 1
 
@@ -188,8 +202,10 @@ class Folder:
             and now - entry.since < self._sidecar_wait)
 
   def _claim(self, name: str) -> str | None:
-    """The output name of an input (its stem), None if another has it."""
-    stem = pathlib.Path(name).stem
+    """The output name of an input (its stem; a bag folder's name), None
+    if another has it."""
+    path = self.folder / name
+    stem = path.name if path.is_dir() else path.stem
     if self._claims.setdefault(stem, name) != name:
       return None
     return stem
@@ -202,8 +218,11 @@ class Folder:
 
   def _signature(self, name: str, present: set[str]) -> tuple | str | None:
     """`(name, size, mtime_ns, inode)` of the input and of its sidecar and
-    masks; the name of one that is a symlink out of the folder; None if
-    the input is gone or no regular file."""
+    masks (of each file of a bag folder); the name of one that is a
+    symlink out of the folder; None if the input is gone or no regular
+    file."""
+    if (self.folder / name).is_dir():
+      return self._folder_signature(name)
     path = pathlib.Path(name)
     parts = [name, camera.sidecar_path(path).name] + [
       path.stem + depth.MASK_SUFFIX + suffix
@@ -226,6 +245,20 @@ class Folder:
       out.append((part, info.st_size, info.st_mtime_ns, info.st_ino))
     return tuple(out)
 
+  def _folder_signature(self, name: str) -> tuple | str | None:
+    """`_signature` of a ROS 2 bag folder: its files, one level deep."""
+    full = self.folder / name
+    if full.is_symlink() and not self._inside(full):
+      return name
+    try:
+      with os.scandir(full) as listing:
+        files = sorted((entry.name, entry.stat(follow_symlinks=False))
+                       for entry in listing if entry.is_file())
+    except OSError:
+      return None
+    return tuple((f"{name}/{part}", info.st_size, info.st_mtime_ns,
+                  info.st_ino) for part, info in files)
+
   def _inside(self, path: pathlib.Path) -> bool:
     """Whether a path resolves to somewhere inside the folder."""
     real = os.path.realpath(path)
@@ -233,11 +266,18 @@ class Folder:
 
 
 def is_input_name(name: str) -> bool:
-  """Whether a file name in a watched folder names an input: an input
-  suffix, no mask's name, not hidden."""
+  """Whether a file name in a watched folder names an input: an input or
+  bag suffix, no mask's name, not hidden."""
+  suffix = pathlib.Path(name).suffix.lower()
   return (not name.startswith(".")
-          and pathlib.Path(name).suffix.lower() in capture.INPUT_SUFFIXES
+          and (suffix in capture.INPUT_SUFFIXES + rosbag.BAG_SUFFIXES)
           and not depth.is_mask_name(name))
+
+
+def is_bag_folder(path: pathlib.Path) -> bool:
+  """Whether a folder in a watched folder is an input: a ROS 2 bag whose
+  recorder has closed it (`metadata.yaml` written), not hidden."""
+  return not path.name.startswith(".") and rosbag.is_bag(path)
 
 
 class _Stopper:
@@ -283,7 +323,8 @@ def watch(folder: str | os.PathLike,
     folder: the watched folder.
     complete: completes and saves a list of at most `batch_size` inputs
       (each `(path, output name)`), reporting failures itself.
-    is_done: whether an output name holds a complete result.
+    is_done: `is_done(input path, output name)`, whether an input's
+      output is complete.
     needs_sidecar: whether depth images wait for their sidecar.
     interval: seconds between polls.
     batch_size: inputs per `complete` call.
@@ -314,7 +355,7 @@ def watch(folder: str | os.PathLike,
           complete(batch)
           stopper.busy = False
           for path, name in batch:
-            done = is_done(name)
+            done = is_done(path, name)
             watched.settle(path, done)
             counts["completed" if done else "failed"] += 1
         time.sleep(interval)

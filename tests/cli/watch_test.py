@@ -4,9 +4,11 @@ in a subprocess with the tiny model."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -45,7 +47,7 @@ class _Messages:
 
 def _folder(path, *, done=(), needs_sidecar=True, clock=None):
   messages = _Messages()
-  folder = watch.Folder(path, is_done=lambda name: name in done,
+  folder = watch.Folder(path, is_done=lambda path, name: name in done,
                         needs_sidecar=needs_sidecar, warn=messages.warn,
                         error=messages.error, clock=clock or _Clock())
   return folder, messages
@@ -131,6 +133,105 @@ def test_what_is_no_input_and_complete_outputs(tmp_path):
                                f"image, skipped: depth images are 16-bit"]
 
 
+def test_bags_are_inputs_once_whole(tmp_path):
+  folder, messages = _folder(tmp_path)
+  (tmp_path / "one.bag").write_bytes(b"1")
+  (tmp_path / "one.bag.active").write_bytes(b"1")  # rosbag record's
+  # A ROS 2 bag is a folder, whole once its recorder wrote metadata.yaml.
+  two = tmp_path / "two"
+  two.mkdir()
+  (two / "two_0.mcap").write_bytes(b"12")
+  assert folder.poll() == []
+  assert _names(folder.poll()) == [("one.bag", "one")]
+  (two / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+  assert folder.poll() == []
+  with open(two / "two_0.mcap", "ab") as f:  # still written
+    f.write(b"3")
+  assert folder.poll() == []
+  assert _names(folder.poll()) == [("two", "two")]
+  assert messages.errors == messages.warnings == []
+
+
+def _bag(path, kind, clouds):
+  """A bag of `clouds` on /points (camera frame, no TF), written beside
+  the watched folder and moved in whole."""
+  import bag_helpers
+  staging = path.parent.parent / "staging" / path.name
+  staging.parent.mkdir(exist_ok=True)
+  writer = bag_helpers.BagWriter(staging, kind)
+  for i, cloud in enumerate(clouds):
+    writer.cloud("/points", bag_helpers.T0 + i * bag_helpers.SECOND,
+                 "optical", cloud)
+  writer.close()
+  os.rename(staging, path)
+
+
+def _watch_in_process(inputs, out, model, drive):
+  """Runs `jaxsc complete --watch` here (the main thread, for its signal
+  handlers) while `drive()` runs in a thread, then SIGINT; returns the
+  exit status and what `drive` raised."""
+  failures = []
+
+  def driver():
+    try:
+      drive()
+    except BaseException as err:  # noqa: BLE001 - reported by the test
+      failures.append(err)
+    finally:
+      os.kill(os.getpid(), signal.SIGINT)
+
+  thread = threading.Thread(target=driver)
+  thread.start()
+  status = _run("--watch", inputs, "-o", out, "--model", model,
+                "--topic=/points", "--resolution=32", "--nopreview",
+                "--formats=ply", "--quiet", "--watch_interval=0.02")
+  thread.join()
+  return status, failures
+
+
+def test_the_watch_completes_bags_message_by_message(tmp_path,
+                                                     trinary_model_path):
+  pytest.importorskip("rosbags")
+  inputs, out = tmp_path / "in", tmp_path / "out"
+  inputs.mkdir()
+  rng = np.random.default_rng(0)
+  clouds_ = [rng.normal(size=(300, 3)) * [0.03, 0.03, 0.04] + [0, 0, 0.6]
+             for _ in range(3)]
+  _bag(inputs / "one.bag", "ros1", clouds_[:2])  # there before the watch
+
+  def result(name):
+    return out / name / "result.json"
+
+  def wait(name, seconds=180):
+    deadline = time.monotonic() + seconds
+    while not result(name).is_file():
+      assert time.monotonic() < deadline, f"timed out waiting for {name}"
+      time.sleep(0.05)
+
+  def first():
+    wait("one_0000")
+    wait("one_0001")
+    _bag(inputs / "two", "sqlite3", clouds_[2:])  # a ROS 2 bag folder
+    wait("two_0000")
+
+  status, failures = _watch_in_process(inputs, out, trinary_model_path,
+                                       first)
+  assert not failures, failures
+  assert status == 0
+  assert sorted(p.name for p in out.iterdir() if p.is_dir()) == [
+    "one_0000", "one_0001", "two_0000"]
+  summary = json.loads(result("two_0000").read_text())
+  assert summary["input"].endswith("two:/points/two_0000")
+  # A restart completes only the messages whose output is missing.
+  kept = result("one_0000").stat().st_mtime_ns
+  shutil.rmtree(out / "one_0001")
+  status, failures = _watch_in_process(
+    inputs, out, trinary_model_path, lambda: wait("one_0001"))
+  assert not failures and status == 0, failures
+  assert result("one_0000").stat().st_mtime_ns == kept
+  assert result("two_0000").is_file()
+
+
 def test_symlinks_out_of_the_folder_are_not_followed(tmp_path):
   inside, outside = tmp_path / "in", tmp_path / "elsewhere"
   inside.mkdir()
@@ -198,8 +299,8 @@ def test_signals_stop_the_watch(tmp_path, signals):
   log = _Log()
   before = signal.getsignal(signal.SIGINT)
   status = watch.watch(tmp_path / "in", complete_items,
-                       is_done=lambda name: (out / name / "result.json"
-                                             ).is_file(),
+                       is_done=lambda path, name: (
+                         out / name / "result.json").is_file(),
                        needs_sidecar=True, interval=0.01, batch_size=1,
                        log=log)
   assert status == 0 and handled == ["a"]
