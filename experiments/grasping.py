@@ -28,9 +28,10 @@ success, or failure by kind: handle, collision, no_contact). Planners:
   ground truth               on the true mesh, kept out of the true solid
                              (upper bound).
 
-Methods: trinary (3-class model) and gradient (binary model + gradient
-rule), from the committed models unless `--trinary_model` /
-`--gradient_model` name others; each at its default operating point.
+Methods: trinary (3-class model), gradient (binary model + gradient
+rule), dropout (MC-dropout voxel net) and vae (PSSNet-style VAE), from
+the committed models unless `--<method>_model` names another; each at its
+default operating point.
 Everything is in the gravity-aligned frame of each view, metres, with the
 table at the object's true bottom (a robot knows its table). Inputs carry
 Algorithm 1's noise as in `jaxsc evaluate`. Rates are over all grasps of a
@@ -56,7 +57,7 @@ import trimesh  # noqa: E402
 
 KINDS = ("hidden", "visible", "none")
 OUTCOMES = ("success", "handle", "collision", "no_contact")
-METHODS = ("trinary", "gradient")
+METHODS = ("trinary", "gradient", "dropout", "vae")
 
 
 def _shapes(root: str):
