@@ -29,13 +29,15 @@ def test_no_committed_file_names_a_machine_path():
   assert not offenders, offenders
 
 
-def test_importing_the_preview_leaves_the_matplotlib_backend_alone():
-  code = ("import matplotlib; matplotlib.use('svg');"
-          "import jaxsc.completion.preview;"
-          "print(matplotlib.get_backend())")
+def test_completing_and_saving_never_import_matplotlib():
+  # Its import and figures took most of a preview's second; a process
+  # that completes captures (and draws previews) does without it.
+  code = ("import sys, jaxsc, jaxsc.cli.complete, jaxsc.completion.preview,"
+          " jaxsc.completion.result;"
+          "print('matplotlib' in sys.modules)")
   out = subprocess.run([sys.executable, "-c", code], cwd=_ROOT, check=True,
                        capture_output=True, text=True).stdout.strip()
-  assert out == "svg"
+  assert out == "False"
 
 
 # A markdown link or image target: `](target)` or `](target "title")`.

@@ -1,22 +1,25 @@
-"""A picture of a completion, drawn headless: ray casting plus matplotlib.
+"""A picture of a completion, drawn headless: ray casting plus Pillow.
 
 The occupied mesh (grey), planned grasps' grippers (green), the uncertain
 region (red, translucent, in front of the solid surfaces only) and the input
 points (blue) are ray-cast with
 `jaxsc.render.raycast` (Embree on the CPU, no OpenGL) in the net frame, from the
 input camera's side, from the left and from behind, where the hidden part
-of the object (and so the uncertain region) usually lies.
+of the object (and so the uncertain region) usually lies. The panels and
+their titles are laid out with Pillow rather than matplotlib, whose import
+and figure took most of a preview's second (`jaxsc complete --watch`
+writes one per view).
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import pathlib
 
 import numpy as np
 import trimesh
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
+from PIL import Image, ImageDraw, ImageFont
 
 from jaxsc import atomic
 from jaxsc.geometry import cameras
@@ -37,6 +40,10 @@ _UNCERTAIN = np.array([0.9, 0.05, 0.05])
 _GRASP = np.array([0.16, 0.67, 0.24])
 _ALPHA = 0.5
 _LIGHT = np.array([-0.3, -0.5, -1.0]) / np.linalg.norm([-0.3, -0.5, -1.0])
+_POINTS = (31, 119, 180)  # the input points' blue
+_CAPTION = 22  # pixels of the caption band above the panels
+_TITLE = 20  # pixels of each panel's title band
+_FONT_SIZE = 13
 
 
 def _camera(azimuth_deg: float, elevation_deg: float):
@@ -118,23 +125,41 @@ def write_preview(path: str | os.PathLike, result, grasps=()) -> None:
     renderers.append(raycast.Renderer(marching.transform_mesh(mesh, to_net))
                      if len(mesh.faces) else None)
   points = cameras.apply_transform(to_net, np.asarray(result.points))
-  # The object API with its own Agg canvas: headless, and the caller's
-  # pyplot backend is left alone.
-  fig = Figure(figsize=(3.3 * len(VIEWS), 3.6))
-  FigureCanvasAgg(fig)
-  axes = fig.subplots(1, len(VIEWS))
-  for ax, (title, azimuth, elevation) in zip(axes, VIEWS, strict=True):
+  top = _CAPTION + _TITLE
+  canvas = Image.new("RGB", (len(VIEWS) * _SIZE, top + _SIZE), "white")
+  pen = ImageDraw.Draw(canvas)
+  for k, (title, azimuth, elevation) in enumerate(VIEWS):
     image, uv = draw(*renderers[:2], points, azimuth, elevation,
                      grasps=renderers[2])
-    ax.imshow(image, interpolation="nearest")
-    ax.scatter(uv[:, 0], uv[:, 1], s=0.3, c="tab:blue", linewidths=0)
-    ax.set_xlim(0, _SIZE - 1)
-    ax.set_ylim(_SIZE - 1, 0)
-    ax.set_title(title, fontsize=9)
-    ax.set_axis_off()
+    canvas.paste(Image.fromarray(_with_points(image, uv)), (k * _SIZE, top))
+    _centred(pen, title, (k + 0.5) * _SIZE, _CAPTION + _TITLE / 2)
   shown = f", {len(grasps)} best grasps (green)" if len(grasps) else ""
-  fig.suptitle(f"{result.name}: {result.method}, occupied (grey), uncertain "
-               f"(red), input (blue){shown}", fontsize=9)
-  fig.tight_layout()
+  _centred(pen, f"{result.name}: {result.method}, occupied (grey), uncertain "
+           f"(red), input (blue){shown}", canvas.width / 2, _CAPTION / 2)
   with atomic.replacing(path) as tmp:
-    fig.savefig(tmp, dpi=100, format="png")
+    canvas.save(tmp, format="PNG")
+
+
+def _with_points(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+  """`(s, s, 3)` uint8 of a `draw` image with its visible input points
+  (`(k, 2)` pixel coordinates) as blue pixels."""
+  out = np.rint(255 * image).astype(np.uint8)
+  pix = np.rint(uv).astype(int)
+  pix = pix[((pix >= 0) & (pix < _SIZE)).all(axis=1)]
+  out[pix[:, 1], pix[:, 0]] = _POINTS
+  return out
+
+
+@functools.cache
+def _font() -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
+  # Pillow's own font at a size (FreeType); its bitmap font without it.
+  try:
+    return ImageFont.load_default(_FONT_SIZE)
+  except (TypeError, OSError):
+    return ImageFont.load_default()
+
+
+def _centred(pen: ImageDraw.ImageDraw, text: str, x: float, y: float
+             ) -> None:
+  """Draws one line of black text centred on `(x, y)`."""
+  pen.text((x, y), text, fill="black", font=_font(), anchor="mm")

@@ -250,7 +250,7 @@ class CompletionResult:
 
     Args:
       folder: output folder, created or replaced.
-      preview: also draw `preview.png` (about a second).
+      preview: also draw `preview.png` (ray casting, about 0.1 s).
       formats: mesh formats of `FORMATS` ("glb": the scene).
       grasps: `self.grasps(...)` to write as grasps.json and draw, or None.
 
