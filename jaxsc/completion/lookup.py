@@ -37,10 +37,12 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import zipfile
 from typing import NamedTuple
 
 import numpy as np
 import trimesh
+from scipy import special
 
 from jaxsc import atomic
 from jaxsc.io import clouds
@@ -138,15 +140,29 @@ def write_labels(path: str | os.PathLike, grids: LabelGrids) -> None:
                 uncertain=np.asarray(grids.uncertain, np.float16),
                 index_to_output=np.asarray(grids.index_to_output,
                                            np.float64))
-  # np.savez_compressed appends ".npz" to a name without it.
-  with atomic.replacing(path, suffix=".tmp.npz") as tmp:
-    np.savez_compressed(tmp, **arrays)
+  # np.savez_compressed's archive at zlib level 1 instead of 6: half the
+  # time of the largest file of a result, 6 % larger.
+  with atomic.replacing(path, suffix=".tmp.npz") as tmp, zipfile.ZipFile(
+      tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+    for key, array in arrays.items():
+      with archive.open(f"{key}.npy", "w", force_zip64=True) as member:
+        np.lib.format.write_array(member, array, allow_pickle=False)
 
 
 def probabilities(field) -> np.ndarray:
-  """float16 sigmoid of a float32 logit field (float32 math: the same
-  float16 values as float64, in half the time)."""
-  return measures.sigmoid(np.asarray(field, np.float32)).astype(np.float16)
+  """float16 sigmoid of a float32 logit field, any shape.
+
+  scipy's `expit` in float32: an eighth of `measures.sigmoid`'s time on a
+  128^3 grid (a saved result writes two), within one float16 step of it.
+  Probabilities below float16's smallest normal number (6.1e-5) are
+  stored as 0: most of a grid lies far from the object, and numpy turns
+  such values into float16 subnormals about ten times slower.
+  """
+  p = special.expit(np.asarray(field, np.float32))
+  return np.where(p < _HALF_NORMAL, np.float32(0), p).astype(np.float16)
+
+
+_HALF_NORMAL = np.float32(np.finfo(np.float16).smallest_normal)
 
 
 def read_labels(path: str | os.PathLike) -> LabelGrids:
