@@ -185,6 +185,43 @@ def claims(figures: dict[str, dict]) -> list[dict]:
   return out
 
 
+def protocol_claims(data: dict[str, dict]) -> list[dict]:
+  """The paper's "novel instances are harder than novel views", on each
+  view set evaluated under both protocols.
+
+  Args:
+    data: evaluation name (`view_<set>`, `instance_<set>`) -> its
+      `figures` (method -> summary key -> `_figure`).
+
+  Returns:
+    One dict per view set and metric (occupied and uncertain IoU):
+    `claim`, `holds` (every method higher on novel views; None if a
+    figure is missing) and `clear` (every method's intervals apart if it
+    holds, some failing method's if not).
+  """
+  out = []
+  sets = sorted({name.split("_", 1)[1] for name in data if "_" in name})
+  for view_set in sets:
+    views, instances = (data.get(f"{p}_{view_set}")
+                        for p in ("view", "instance"))
+    if views is None or instances is None:
+      continue
+    for label, key in (("occupied", "occupied/iou"),
+                       ("uncertain", "uncertain/iou")):
+      results = [_better(views[m].get(key), instances[m].get(key), True)
+                 for m in METHODS]
+      if None in results:
+        holds = clear = None
+      else:
+        holds = all(r[0] for r in results)
+        clear = (all(r[1] for r in results) if holds
+                 else any(r[1] for r in results if not r[0]))
+      out.append({"claim": f"novel instances are harder than novel views "
+                           f"({label} IoU of every method, {view_set} "
+                           f"views)", "holds": holds, "clear": clear})
+  return out
+
+
 def _verdict(claim: dict) -> str:
   if claim["holds"] is None:
     return "not measured"
@@ -264,6 +301,13 @@ def main() -> None:
     parts.append(table_markdown(name, summary, figures))
     data[name] = {"info": summary["info"], "figures": figures,
                   "claims": claims(figures)}
+  across = protocol_claims({name: d["figures"] for name, d in data.items()})
+  if across:
+    parts.append("### novel views against novel instances\n\n"
+                 "| paper's claim | here |\n|---|---|\n"
+                 + "".join(f"| {c['claim']} | {_verdict(c)} |\n"
+                           for c in across))
+    data["across_protocols"] = {"claims": across}
   out = pathlib.Path(args.output)
   out.parent.mkdir(parents=True, exist_ok=True)
   # Written whole and renamed, so a failed run leaves the old tables.

@@ -77,3 +77,27 @@ def test_the_table_sets_the_papers_numbers_beside_ours(tables, tmp_path):
   assert "70.00 [69.00, 71.00] (10)" in row and "69.24 / 69.94" in row
   with pytest.raises(SystemExit, match="does not exist"):
     tables.load(tmp_path / "missing")
+
+
+def test_novel_instances_harder_than_novel_views(tables, tmp_path):
+  def figures(occupied, uncertain):
+    folder = tmp_path / f"{occupied[0]}_{uncertain[0]}"
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps(_summary(occupied,
+                                                             uncertain)))
+    return tables.load(folder)[1]
+
+  instance = figures((0.60, 0.61, 0.40, 0.30), (0.06, 0.02, 0.02, 0.01))
+  view = figures((0.70, 0.72, 0.45, 0.35), (0.07, 0.02, 0.05, 0.02))
+  claims = {c["claim"]: c for c in tables.protocol_claims(
+    {"view_uniform": view, "instance_uniform": instance,
+     "instance_ours": instance})}
+  # Only the view set measured under both protocols is claimed.
+  assert len(claims) == 2 and all("uniform" in name for name in claims)
+  occupied = claims["novel instances are harder than novel views (occupied "
+                    "IoU of every method, uniform views)"]
+  assert occupied["holds"] and occupied["clear"]
+  # The gradient rule's uncertain IoU is the same under both: fails.
+  uncertain = claims["novel instances are harder than novel views "
+                     "(uncertain IoU of every method, uniform views)"]
+  assert uncertain["holds"] is False and not uncertain["clear"]
