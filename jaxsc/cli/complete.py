@@ -410,8 +410,8 @@ def complete_paths(model, paths, names, kwargs, log, tally: summary.Tally,
       loaded.append((name, seconds))
       yield item
 
-  # Each view is written as soon as its batch is done: memory holds one
-  # batch, and a crash loses only the views not yet written.
+  # Each view is written as soon as its batch is meshed: memory holds two
+  # batches, and a crash loses only the views not yet written.
   for index, result in model.iter_complete(
       inputs(), batch_size=batch_size, return_errors=True, **kwargs):
     name, seconds = loaded[index]

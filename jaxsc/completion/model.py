@@ -346,11 +346,14 @@ class Model:
                     return_errors: bool = False,
                     **options) -> Iterator[tuple[int, object]]:
     """Completes views as they come, yielding each result when its batch
-    is done: memory holds one batch, however many inputs there are.
+    is meshed: memory holds two batches (one meshing in a worker thread
+    while the next one's fields are computed), however many inputs there
+    are.
 
     Args:
-      inputs: an iterable (a generator is fine: it is read one batch ahead
-        at most) of `Capture`s or mappings of `complete`'s arguments.
+      inputs: an iterable (a generator is fine: it is read at most one
+        batch ahead of the results yielded) of `Capture`s or mappings of
+        `complete`'s arguments.
       units: the unit of mapping inputs.
       batch_size: views per compiled call; None: `default_batch_size()`.
       return_errors: yield a failing view's `InputError` instead of

@@ -75,7 +75,7 @@ def test_killed_and_rerun_finishes_every_view(tmp_path, trinary_model_path,
                                                    6 - len(first))
 
 
-def test_iter_complete_reads_one_batch_ahead(trinary_model_path):
+def test_iter_complete_reads_one_batch_ahead_of_its_results(trinary_model_path):
   model = model_lib.load_model(trinary_model_path)
   rng = np.random.default_rng(1)
   pulled = []
@@ -89,8 +89,9 @@ def test_iter_complete_reads_one_batch_ahead(trinary_model_path):
   for index, result in model.iter_complete(views(), batch_size=2,
                                            resolution=32):
     seen.append(index)
-    # A result comes out with its batch; the inputs are read no further.
-    assert len(pulled) <= 2 * -(-len(seen) // 2)
+    # A batch's results come out while the next batch is computed (the
+    # two-stage pipeline); the inputs are read no further than that one.
+    assert len(pulled) <= 2 * (-(-len(seen) // 2) + 1)
     assert result.labels.shape == (32, 32, 32)
   assert sorted(seen) == list(range(7))
 
