@@ -14,10 +14,10 @@ waited on the device (`timings["host_syncs"]`).
 `complete_views_per_s_b{1,16}_gradient`: 16 views at batch 1 and 16 with
 the committed binary model and the gradient rule (the exact gradient near
 the surfaces), host refinement; both with their `host_syncs_per_batch_*`.
-`complete_views_per_s_b{1,4,16}_{pipelined,serial}`: the same 16 views
-with the two-stage pipeline (one `complete_many` call: a batch's marching
-cubes run in a thread while the next batch's fields are computed) and
-without it (one call per batch), host refinement, in turns;
+`complete_views_per_s_b{1,4,16}_{pipelined,serial}`: 32 views with the
+two-stage pipeline (one `complete_many` call: a batch's marching cubes run
+in a thread while the next batch's fields are computed) and without it
+(one call per batch), host refinement, in turns, the faster of two rounds;
 `pipeline_speedup_b*` their ratio; `device_idle_fraction_b*_*` the share
 of the wall time outside `Model.region_grids` (the batch's device stage).
 A new `jaxsc complete` process, cold and with a warm compilation cache, is
@@ -143,37 +143,41 @@ class _FieldsClock:
 
 
 def pipelining(model, items: list[dict], resolution: int, batches,
-               config: dict) -> list[dict]:
+               config: dict, rounds: int = 2) -> list[dict]:
   """Views per second and the device-idle fraction with the two-stage
   pipeline (`complete_many` over every view: a batch meshes while the next
   one's fields run) and without (one `complete_many` call per batch), in
-  turns, host refinement; `pipeline_speedup_b*` is their ratio."""
+  turns for `rounds` rounds, the faster of each kept, host refinement;
+  `pipeline_speedup_b*` is their ratio. `items` should hold at least two
+  batches of the largest size: with one there is nothing to overlap."""
   records = []
   for batch in batches:
     options = dict(batch_size=batch, resolution=resolution)
     model.complete_many(items[:batch], **options)  # compiles this batch size
-    rates = {}
-    for label in ("pipelined", "serial"):
-      chunks = ([items] if label == "pipelined" else
-                [items[i:i + batch] for i in range(0, len(items), batch)])
-      with _FieldsClock(model) as clock:
-        start = time.perf_counter()
-        for chunk in chunks:
-          model.complete_many(chunk, **options)
-        seconds = time.perf_counter() - start
-      rates[label] = len(items) / seconds
+    best = {}
+    for _ in range(rounds):
+      for label in ("pipelined", "serial"):
+        chunks = ([items] if label == "pipelined" else
+                  [items[i:i + batch] for i in range(0, len(items), batch)])
+        with _FieldsClock(model) as clock:
+          start = time.perf_counter()
+          for chunk in chunks:
+            model.complete_many(chunk, **options)
+          seconds = time.perf_counter() - start
+        if label not in best or seconds < best[label][0]:
+          best[label] = (seconds, clock.seconds)
+    for label, (seconds, busy) in best.items():
       cfg = dict(config, batch_size=batch, views=len(items), path="host",
-                 resolution=resolution, pipeline=label)
+                 resolution=resolution, pipeline=label, rounds=rounds)
       records += [
         common.record(f"complete_views_per_s_b{batch}_{label}",
-                      rates[label], "views/s", False, cfg),
+                      len(items) / seconds, "views/s", False, cfg),
         common.record(f"device_idle_fraction_b{batch}_{label}",
-                      max(0.0, 1.0 - clock.seconds / seconds), "fraction",
-                      True, cfg)]
+                      max(0.0, 1.0 - busy / seconds), "fraction", True, cfg)]
     records.append(common.record(
-      f"pipeline_speedup_b{batch}", rates["pipelined"] / rates["serial"],
+      f"pipeline_speedup_b{batch}", best["serial"][0] / best["pipelined"][0],
       "x", False, dict(config, batch_size=batch, views=len(items),
-                       resolution=resolution)))
+                       resolution=resolution, rounds=rounds)))
   return records
 
 
@@ -211,7 +215,8 @@ def run() -> list[dict]:
                                   resolution=RESOLUTION),
       warmup=1, iters=1)
     paths = throughput(model, items, RESOLUTION, BATCHES, config)
-    paths += pipelining(model, items, RESOLUTION, (1, 4, BATCH), config)
+    paths += pipelining(model, _views(2 * BATCH), RESOLUTION, (1, 4, BATCH),
+                        config)
     paths += throughput(model, _views(WIDE_BATCH), RESOLUTION,
                         (WIDE_BATCH,), config, paths={"host": False})
     from jaxsc import completion
