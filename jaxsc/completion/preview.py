@@ -162,4 +162,7 @@ def _font() -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
 def _centred(pen: ImageDraw.ImageDraw, text: str, x: float, y: float
              ) -> None:
   """Draws one line of black text centred on `(x, y)`."""
-  pen.text((x, y), text, fill="black", font=_font(), anchor="mm")
+  # Centred by its box rather than `anchor`, which bitmap fonts lack.
+  left, top, right, bottom = pen.textbbox((0, 0), text, font=_font())
+  pen.text((x - (left + right) / 2, y - (top + bottom) / 2), text,
+           fill="black", font=_font())
