@@ -146,3 +146,32 @@ def seen_free(image: RangeImage, queries: np.ndarray, margin: float,
       seen &= np.isfinite(value)
       nearest = np.minimum(nearest, value)
   return seen & (distance < nearest - margin)
+
+
+def seen_solid(image: RangeImage, queries: np.ndarray, thickness: float,
+               margin: float = 0.0) -> np.ndarray:
+  """`(m,)` bool: queries just behind what the camera measured.
+
+  The complement of `seen_free` along a ray: a query whose own bin holds a
+  point and that lies from `margin` in front of the bin's nearest range
+  to `thickness` behind it, that is inside the seen surface to the depth
+  of a thin part. Bins without points say nothing.
+
+  Args:
+    image: from `range_image`.
+    queries: `(m, 3)` points, same frame.
+    thickness: how far behind the measured surface, along the ray.
+    margin: how far in front of it (the points' noise).
+
+  Returns:
+    True where the query lies in the seen shell.
+  """
+  queries = np.asarray(queries, np.float64).reshape(-1, 3)
+  index, distance, ahead = image.bins(queries)
+  h, w = image.ranges.shape
+  inside = (ahead & (index[:, 0] >= 0) & (index[:, 0] < h)
+            & (index[:, 1] >= 0) & (index[:, 1] < w))
+  nearest = np.full(len(queries), np.inf)
+  nearest[inside] = image.ranges[index[inside, 0], index[inside, 1]]
+  return (np.isfinite(nearest) & (distance >= nearest - margin)
+          & (distance <= nearest + thickness))

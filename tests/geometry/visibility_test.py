@@ -39,6 +39,22 @@ def test_in_front_is_free_behind_beside_and_near_the_surface_are_not():
                                        False, False])
 
 
+def test_the_seen_shell_lies_just_behind_the_surface():
+  image = visibility.range_image(_front_of_ball(), CAMERA)
+  queries = np.array([
+    [0.0, 0.0, -0.98],   # just inside the seen surface (z = -1 there)
+    [0.0, 0.0, -1.005],  # just in front of it, within the margin
+    [0.0, 0.0, -1.2],    # in front of it, beyond the margin
+    [0.0, 0.0, -0.5],    # deeper inside than the shell
+    [2.0, 0.0, 0.0],     # beside the silhouette: no point there
+  ])
+  shell = visibility.seen_solid(image, queries, thickness=0.1, margin=0.01)
+  np.testing.assert_array_equal(shell, [True, True, False, False, False])
+  # A shell that starts behind the surface leaves the surface out.
+  behind = visibility.seen_solid(image, queries, 0.1, margin=-0.05)
+  np.testing.assert_array_equal(behind, [False] * 5)
+
+
 def test_the_frame_does_not_matter():
   points = _front_of_ball()
   rng = np.random.default_rng(1)
