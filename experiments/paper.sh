@@ -35,37 +35,35 @@ if [ -e "$TCMALLOC" ]; then export LD_PRELOAD="$TCMALLOC${LD_PRELOAD:+:$LD_PRELO
 models=(--model=trinary --method=trinary --model=binary --method=gradient
         --model=dropout --method=dropout --model=vae --method=vae)
 
+# Both view sets of one protocol at once, one core each, into
+# $RUNS/paper/<name>_uniform and <name>_ours: evaluate NAME ARGS...
+# --uncertain_cells=32: the true region's mesh is rebuilt per view (~12 s
+# on this CPU at 32 nodes per object size).
+evaluate() {
+  local name=$1
+  shift
+  local common=("${models[@]}" "$@" --split=test --operating_point=iou
+                --uncertain_cells=32 --quiet)
+  XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=uniform \
+    --max_views="${UNIFORM_VIEWS:-120}" --output="$RUNS/paper/${name}_uniform" \
+    > "$RUNS/paper_${name}_uniform.log" 2>&1 &
+  XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=all \
+    --max_views="${ALL_VIEWS:-160}" --output="$RUNS/paper/${name}_ours" \
+    > "$RUNS/paper_${name}_ours.log" 2>&1 &
+  wait
+}
+
 case "${1:-}" in
   eval)
-    # One core each. --uncertain_cells=32: the true region's mesh is
-    # rebuilt per view (~12 s on this CPU at 32 nodes per object size).
-    common=("${models[@]}" --dataset="$DATA/vessels" --protocol=instance
-            --split=test --operating_point=iou --uncertain_cells=32 --quiet)
-    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=uniform \
-      --max_views="${UNIFORM_VIEWS:-120}" \
-      --output="$RUNS/paper/instance_uniform" \
-      > "$RUNS/paper_instance_uniform.log" 2>&1 &
-    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=all \
-      --max_views="${ALL_VIEWS:-160}" --output="$RUNS/paper/instance_ours" \
-      > "$RUNS/paper_instance_ours.log" 2>&1 &
-    wait
+    evaluate instance --dataset="$DATA/vessels" --protocol=instance
     ;;
   data_views)
     jaxsc data -o "$DATA/vessels_views" --family vessels --num_objects 600 \
       --views_per_object 10 --view_split 0.8,0,0.2 --workers 2 --quiet
     ;;
   eval_views)
-    common=("${models[@]}" --dataset="$DATA/vessels_views" --protocol=view
-            --split=test --objects=train --operating_point=iou
-            --uncertain_cells=32 --quiet)
-    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=uniform \
-      --max_views="${UNIFORM_VIEWS:-120}" \
-      --output="$RUNS/paper/view_uniform" \
-      > "$RUNS/paper_view_uniform.log" 2>&1 &
-    XLA_FLAGS="$SINGLE" jaxsc evaluate "${common[@]}" --views=all \
-      --max_views="${ALL_VIEWS:-160}" --output="$RUNS/paper/view_ours" \
-      > "$RUNS/paper_view_ours.log" 2>&1 &
-    wait
+    evaluate view --dataset="$DATA/vessels_views" --protocol=view \
+      --objects=train
     ;;
   tables)
     python experiments/paper_tables.py \
