@@ -176,16 +176,12 @@ def _captures(paths, names, log, tally):
   """Loads the inputs one by one (a batch ahead of the model, no more),
   reporting bad ones and skipping complete outputs; yields
   `(name, load seconds, capture)`."""
-  from jaxsc.completion import result as result_lib
   from jaxsc.io import capture, rosbag
   from jaxsc.io.errors import InputError
 
-  out = pathlib.Path(_OUTPUT.value)
   load_kwargs = complete_inputs.load_kwargs(INPUTS)
   for path, name in zip(paths, names, strict=True):
-    if _SKIP.value and result_lib.is_complete(out / name, _formats(),
-                                              _PREVIEW.value,
-                                              _GRASPS.value > 0):
+    if _SKIP.value and _is_complete(name):
       tally.add(name, "skipped")
       continue
     start = time.perf_counter()
@@ -228,6 +224,15 @@ def _formats() -> tuple[str, ...]:
     return result_lib.check_formats(_FORMATS.value)
   except ValueError as err:
     raise app.UsageError(f"--formats: {err}") from None
+
+
+def _is_complete(name: str) -> bool:
+  """Whether OUT/<name>/ holds a complete result of this run's outputs
+  (--formats, --preview, --grasps)."""
+  from jaxsc.completion import result as result_lib
+
+  return result_lib.is_complete(pathlib.Path(_OUTPUT.value) / name,
+                                _formats(), _PREVIEW.value, _GRASPS.value > 0)
 
 
 def _save(result, name: str, seconds: float, log) -> str | None:
@@ -338,11 +343,9 @@ def _view(names: list[str], status: int) -> int:
   """--view: serves the first complete result folder until Ctrl-C; the
   run's status if that ends cleanly."""
   from jaxsc.cli import view
-  from jaxsc.completion import result as result_lib
 
   out = pathlib.Path(_OUTPUT.value)
-  done = [name for name in names if result_lib.is_complete(
-    out / name, _formats(), _PREVIEW.value, _GRASPS.value > 0)]
+  done = [name for name in names if _is_complete(name)]
   if not done:
     _stderr("error: --view: no input completed; nothing to show")
     return 1
@@ -425,18 +428,13 @@ def _watch_locked(model, kwargs, log) -> int:
   """`complete_files`' work under --watch, with the output folder's lock
   held."""
   from jaxsc.cli import watch
-  from jaxsc.completion import result as result_lib
   from jaxsc.io import rosbag
 
   atomic.remove_stale_folders(_OUTPUT.value)
-  out, tally = pathlib.Path(_OUTPUT.value), summary.Tally()
+  tally = summary.Tally()
   # One view at a time by default: a lone arrival padded to a batch
   # would cost a batch's time.
   batch_size = _BATCH_SIZE.value if _BATCH_SIZE.present else 1
-
-  def complete(name: str) -> bool:
-    return result_lib.is_complete(out / name, _formats(), _PREVIEW.value,
-                                  _GRASPS.value > 0)
 
   @contextlib.contextmanager
   def messages(path: pathlib.Path):
@@ -456,9 +454,9 @@ def _watch_locked(model, kwargs, log) -> int:
 
   def is_done(path: pathlib.Path, name: str) -> bool:
     if not rosbag.is_bag(path):
-      return complete(name)
+      return _is_complete(name)
     with messages(path) as views:
-      return views is not None and all(complete(v.name) for v in views)
+      return views is not None and all(_is_complete(v.name) for v in views)
 
   def complete_items(items: list) -> None:
     # A bag is its messages; after a restart only those not yet complete.
@@ -470,7 +468,7 @@ def _watch_locked(model, kwargs, log) -> int:
           names.append(name)
           continue
         for view in bags.enter_context(messages(path)) or ():
-          if not complete(view.name):
+          if not _is_complete(view.name):
             paths.append(view)
             names.append(view.name)
       complete_paths(model, paths, names, kwargs, log, tally, batch_size)

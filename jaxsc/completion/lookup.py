@@ -149,6 +149,10 @@ def write_labels(path: str | os.PathLike, grids: LabelGrids) -> None:
         np.lib.format.write_array(member, array, allow_pickle=False)
 
 
+# float16's smallest normal number (6.1e-5): `probabilities` stores 0 below.
+_HALF_NORMAL = np.float32(np.finfo(np.float16).smallest_normal)
+
+
 def probabilities(field) -> np.ndarray:
   """float16 sigmoid of a float32 logit field, any shape.
 
@@ -160,9 +164,6 @@ def probabilities(field) -> np.ndarray:
   """
   p = special.expit(np.asarray(field, np.float32))
   return np.where(p < _HALF_NORMAL, np.float32(0), p).astype(np.float16)
-
-
-_HALF_NORMAL = np.float32(np.finfo(np.float16).smallest_normal)
 
 
 def read_labels(path: str | os.PathLike) -> LabelGrids:
