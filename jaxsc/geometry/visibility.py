@@ -60,6 +60,18 @@ class RangeImage:
     return index, np.linalg.norm(offset, axis=1), ahead
 
 
+  def lookup(self, index: np.ndarray, ahead: np.ndarray) -> np.ndarray:
+    """`(m,)` the nearest range of bins `(m, 2)`; inf for bins outside the
+    image, without points, or of points behind the camera (`ahead`
+    False)."""
+    h, w = self.ranges.shape
+    i, j = index[:, 0], index[:, 1]
+    ok = ahead & (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    out = np.full(len(index), np.inf)
+    out[ok] = self.ranges[i[ok], j[ok]]
+    return out
+
+
 def _frame(forward: np.ndarray) -> np.ndarray:
   """Rows u, v, forward: any right-handed frame around `forward`."""
   helper = np.eye(3)[int(np.argmin(np.abs(forward)))]
@@ -134,15 +146,11 @@ def seen_free(image: RangeImage, queries: np.ndarray, margin: float,
   """
   queries = np.asarray(queries, np.float64).reshape(-1, 3)
   index, distance, ahead = image.bins(queries)
-  h, w = image.ranges.shape
   nearest = np.full(len(queries), np.inf)
   seen = ahead.copy()
   for du in range(-spread, spread + 1):
     for dv in range(-spread, spread + 1):
-      i, j = index[:, 0] + du, index[:, 1] + dv
-      ok = ahead & (i >= 0) & (i < h) & (j >= 0) & (j < w)
-      value = np.full(len(queries), np.inf)
-      value[ok] = image.ranges[i[ok], j[ok]]
+      value = image.lookup(index + (du, dv), ahead)
       seen &= np.isfinite(value)
       nearest = np.minimum(nearest, value)
   return seen & (distance < nearest - margin)
@@ -168,10 +176,6 @@ def seen_solid(image: RangeImage, queries: np.ndarray, thickness: float,
   """
   queries = np.asarray(queries, np.float64).reshape(-1, 3)
   index, distance, ahead = image.bins(queries)
-  h, w = image.ranges.shape
-  inside = (ahead & (index[:, 0] >= 0) & (index[:, 0] < h)
-            & (index[:, 1] >= 0) & (index[:, 1] < w))
-  nearest = np.full(len(queries), np.inf)
-  nearest[inside] = image.ranges[index[inside, 0], index[inside, 1]]
+  nearest = image.lookup(index, ahead)
   return (np.isfinite(nearest) & (distance >= nearest - margin)
           & (distance <= nearest + thickness))
