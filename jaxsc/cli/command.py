@@ -24,6 +24,8 @@ imported into one process, as the tests do; absl's own flags
 from __future__ import annotations
 
 import dataclasses
+import os
+import signal
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
@@ -253,6 +255,7 @@ class Command:
     so what was written stays whole)."""
 
     def checked(args: list[str]) -> int:
+      _raise_on_interrupt()
       quiet_libraries()
       try:
         return main(args) or 0
@@ -265,6 +268,43 @@ class Command:
     self.flags.unparse_flags()
     app.run(checked, argv=argv, flags_parser=self.parse)
     raise AssertionError("app.run returned")  # it always exits
+
+
+def exit_on_interrupt(program: str) -> None:
+  """Makes Ctrl-C end the process at once until the command's `main` runs.
+
+  Start-up is imports (JAX, its plugins, the command's modules), and a
+  C extension interrupted while it initialises turns the KeyboardInterrupt
+  into an ImportError, which a library's optional-import fallback then
+  swallows: the command went on as if Ctrl-C had not been pressed, or died
+  with a traceback. Nothing is written before `main`, so exiting there
+  loses nothing. Leaves an ignored SIGINT (a background job) ignored.
+
+  Args:
+    program: `"jaxsc CMD"`, for the one line printed on stderr.
+  """
+  if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    return
+  line = f"{program}: interrupted\n".encode()
+
+  def exit_now(signum, frame):
+    del signum, frame
+    os.write(2, line)
+    os._exit(INTERRUPTED)
+
+  signal.signal(signal.SIGINT, exit_now)
+  _STARTUP_HANDLERS.append(exit_now)
+
+
+# The handlers `exit_on_interrupt` installed, for `Command.run` to undo.
+_STARTUP_HANDLERS: list = []
+
+
+def _raise_on_interrupt() -> None:
+  """Puts Python's KeyboardInterrupt back where `exit_on_interrupt` set
+  its start-up handler (and nowhere else)."""
+  if signal.getsignal(signal.SIGINT) in _STARTUP_HANDLERS:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def mug_with_handle(seed: int, tries: int = 50):

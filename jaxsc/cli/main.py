@@ -13,7 +13,7 @@ import importlib
 import importlib.util
 import sys
 
-from jaxsc.cli import compile_cache
+from jaxsc.cli import command, compile_cache
 
 # Command name -> (module, one-line help). Explicit, so `jaxsc --help` lists
 # exactly what exists.
@@ -60,6 +60,7 @@ def run(argv: list[str] | None = None) -> None:
   if entry is None or importlib.util.find_spec(entry[0]) is None:
     print(f"jaxsc: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
     sys.exit(2)
+  command.exit_on_interrupt(f"jaxsc {name}")
   # Before the command's imports, so before its first compilation.
   compile_cache.enable()
   module = importlib.import_module(entry[0])

@@ -7,8 +7,10 @@ in a subprocess shows that a usage error prints no traceback there either.
 import importlib
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 
 import completion_helpers
 import pytest
@@ -178,6 +180,37 @@ def test_ctrl_c_is_one_line_and_status_130(capsys):
   err = capsys.readouterr().err
   assert err.strip() == "jaxsc probe: interrupted" and "Traceback" not in err
 
+
+
+def test_ctrl_c_during_start_up_stops_the_command(tmp_path):
+  # Ctrl-C while JAX and the model load used to die in a traceback (an
+  # extension turned the KeyboardInterrupt into an ImportError) or, a
+  # moment later, be swallowed by an optional-import fallback: the watch
+  # then ran on. Start-up takes seconds, so each delay lands in another
+  # stage of it, or in the watch itself, which stops cleanly with 0.
+  watched = tmp_path / "in"
+  watched.mkdir()
+  env = dict(os.environ, JAX_PLATFORMS="cpu")
+  for i, delay in enumerate((0.5, 1.5, 3.0)):
+    process = subprocess.Popen(
+      [sys.executable, "-m", "jaxsc.cli.main", "complete", "--watch",
+       str(watched), "-o", str(tmp_path / f"out{i}"), "--quiet"],
+      stderr=subprocess.PIPE, text=True, env=env,
+      # A runner may ignore SIGINT; a terminal does not.
+      preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(delay)
+    process.send_signal(signal.SIGINT)
+    try:
+      _, err = process.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+      process.kill()
+      tail = process.communicate()[1][-2000:]
+      raise AssertionError(f"Ctrl-C after {delay} s did not stop the "
+                           f"command: {tail}") from None
+    assert "Traceback" not in err, err
+    if process.returncode != 0:  # 0: the watch was running and stopped
+      assert process.returncode in (command.INTERRUPTED, -signal.SIGINT), err
+      assert err.strip().splitlines()[-1] == "jaxsc complete: interrupted"
 
 @pytest.mark.parametrize("value, problem", [
   ("0.5,0.5", "expected three fractions"),
