@@ -13,7 +13,8 @@
 # cosine schedule stretched to the new STEPS (a warm restart; the resume
 # keeps the optimizer, the data stream and the best score so far). The
 # committed models ran 3,800 steps, then 450 with STEPS=7600, then
-# STEPS=6800 to the end, then STEPS=10000 (docs/default_models.md).
+# STEPS=6800 to the end, then STEPS=10000 (docs/default_models.md). A
+# fourth stage, STEPS=13000, gained nothing and was not adopted.
 #
 # then copy runs/<head>/model_best.{npz,json} to jaxsc/assets/models/<head>.*
 # (docs/default_models.md has the tables this makes).
