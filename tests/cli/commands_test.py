@@ -195,9 +195,7 @@ def test_ctrl_c_during_start_up_stops_the_command(tmp_path):
     process = subprocess.Popen(
       [sys.executable, "-m", "jaxsc.cli.main", "complete", "--watch",
        str(watched), "-o", str(tmp_path / f"out{i}"), "--quiet"],
-      stderr=subprocess.PIPE, text=True, env=env,
-      # A runner may ignore SIGINT; a terminal does not.
-      preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+      stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(delay)
     process.send_signal(signal.SIGINT)
     try:
