@@ -28,6 +28,7 @@ import os
 import signal
 import sys
 import textwrap
+import threading
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
@@ -255,7 +256,6 @@ class Command:
     so what was written stays whole)."""
 
     def checked(args: list[str]) -> int:
-      _raise_on_interrupt()
       quiet_libraries()
       try:
         return main(args) or 0
@@ -270,21 +270,32 @@ class Command:
     raise AssertionError("app.run returned")  # it always exits
 
 
-def exit_on_interrupt(program: str) -> None:
-  """Makes Ctrl-C end the process at once until the command's `main` runs.
+def exit_on_interrupt(program: str) -> Callable[[], None]:
+  """Makes Ctrl-C end the process at once: one line, status 130.
 
-  Start-up is imports (JAX, its plugins, the command's modules), and a
-  C extension interrupted while it initialises turns the KeyboardInterrupt
-  into an ImportError, which a library's optional-import fallback then
-  swallows: the command went on as if Ctrl-C had not been pressed, or died
-  with a traceback. Nothing is written before `main`, so exiting there
-  loses nothing. Leaves an ignored SIGINT (a background job) ignored.
+  Python's KeyboardInterrupt is not safe in a command. Raised during an
+  import (JAX, its plugins and the model's modules load for seconds), a C
+  extension turns it into an ImportError, which a library's optional-import
+  fallback swallows, or it leaves a half-initialised module that fails
+  later with an unrelated error; raised in a garbage-collector callback
+  (JAX runs one on every collection) it is only printed as "Exception
+  ignored". The command then died with a traceback or ran on as if Ctrl-C
+  had not been pressed. Exiting at once loses nothing: every write is
+  atomic (a temporary name, then a rename) and locks are `flock`s, which
+  the kernel drops. Code that stops gracefully installs its own handler
+  for its loop (`--watch`, the viewer) and puts this one back after.
+  Leaves an ignored SIGINT (a background job) ignored.
 
   Args:
     program: `"jaxsc CMD"`, for the one line printed on stderr.
+
+  Returns:
+    A function that puts the previous handler back (for a command run
+    in-process, as the tests do); it does nothing where none was set.
   """
-  if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-    return
+  if (signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+      or threading.current_thread() is not threading.main_thread()):
+    return lambda: None
   line = f"{program}: interrupted\n".encode()
 
   def exit_now(signum, frame):
@@ -292,19 +303,8 @@ def exit_on_interrupt(program: str) -> None:
     os.write(2, line)
     os._exit(INTERRUPTED)
 
-  signal.signal(signal.SIGINT, exit_now)
-  _STARTUP_HANDLERS.append(exit_now)
-
-
-# The handlers `exit_on_interrupt` installed, for `Command.run` to undo.
-_STARTUP_HANDLERS: list = []
-
-
-def _raise_on_interrupt() -> None:
-  """Puts Python's KeyboardInterrupt back where `exit_on_interrupt` set
-  its start-up handler (and nowhere else)."""
-  if signal.getsignal(signal.SIGINT) in _STARTUP_HANDLERS:
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+  previous = signal.signal(signal.SIGINT, exit_now)
+  return lambda: signal.signal(signal.SIGINT, previous)
 
 
 def mug_with_handle(seed: int, tries: int = 50):

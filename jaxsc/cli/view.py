@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import ipaddress
 import pathlib
+import signal
 import sys
+import threading
 import time
 
 from absl import app
@@ -67,6 +69,22 @@ def main(argv: list[str]) -> int:
                COMMAND.quiet.value)
 
 
+def _sleep_until_interrupted() -> None:
+  """Sleeps until Ctrl-C raises KeyboardInterrupt, under Python's own
+  handler: `jaxsc.cli.main`'s ends the process at once, and the server
+  is stopped here first."""
+  handler = None
+  if (threading.current_thread() is threading.main_thread()
+      and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+  try:
+    while True:
+      time.sleep(3600)
+  finally:
+    if handler is not None:
+      signal.signal(signal.SIGINT, handler)
+
+
 def serve(folder: pathlib.Path, host: str = "127.0.0.1", port: int = 8080,
           quiet: bool = False) -> int:
   """Serves one result folder until Ctrl-C (`jaxsc view`, `jaxsc complete
@@ -103,8 +121,7 @@ def serve(folder: pathlib.Path, host: str = "127.0.0.1", port: int = 8080,
     if port and bound != port:
       say(f"port {port} is taken; using {bound}")
     print(f"{url(host, bound)}  {folder} (Ctrl-C stops)", flush=True)
-    while True:
-      time.sleep(3600)
+    _sleep_until_interrupted()
   except OSError as err:  # e.g. an address this machine does not have
     print(f"error: --host {host}: {err}", file=sys.stderr)
     return 1
