@@ -23,13 +23,14 @@ imported into one process, as the tests do; absl's own flags
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
 import sys
 import textwrap
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import NoReturn
 
 from absl import app, flags, logging
@@ -270,8 +271,25 @@ class Command:
     raise AssertionError("app.run returned")  # it always exits
 
 
-def exit_on_interrupt(program: str) -> Callable[[], None]:
-  """Makes Ctrl-C end the process at once: one line, status 130.
+@contextlib.contextmanager
+def handling(numbers: Sequence[int], handler) -> Iterator[None]:
+  """`handler` for the signals `numbers` while the block runs, then the
+  previous handlers again. In the main thread only: elsewhere Python
+  cannot set handlers, and the caller's handling stays."""
+  previous = {}
+  if threading.current_thread() is threading.main_thread():
+    for number in numbers:
+      previous[number] = signal.signal(number, handler)
+  try:
+    yield
+  finally:
+    for number, old in previous.items():
+      signal.signal(number, old)
+
+
+def exit_on_interrupt(program: str) -> contextlib.AbstractContextManager:
+  """While the block runs, Ctrl-C ends the process at once: one line,
+  status 130.
 
   Python's KeyboardInterrupt is not safe in a command. Raised during an
   import (JAX, its plugins and the model's modules load for seconds), a C
@@ -282,20 +300,15 @@ def exit_on_interrupt(program: str) -> Callable[[], None]:
   ignored". The command then died with a traceback or ran on as if Ctrl-C
   had not been pressed. Exiting at once loses nothing: every write is
   atomic (a temporary name, then a rename) and locks are `flock`s, which
-  the kernel drops. Code that stops gracefully installs its own handler
-  for its loop (`--watch`, the viewer) and puts this one back after.
-  Leaves an ignored SIGINT (a background job) ignored.
+  the kernel drops. Code that stops gracefully sets its own handler for
+  its loop (`--watch`, the viewer) with `handling`. An ignored SIGINT (a
+  background job) stays ignored.
 
   Args:
     program: `"jaxsc CMD"`, for the one line printed on stderr.
-
-  Returns:
-    A function that puts the previous handler back (for a command run
-    in-process, as the tests do); it does nothing where none was set.
   """
-  if (signal.getsignal(signal.SIGINT) is not signal.default_int_handler
-      or threading.current_thread() is not threading.main_thread()):
-    return lambda: None
+  if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    return contextlib.nullcontext()
   line = f"{program}: interrupted\n".encode()
 
   def exit_now(signum, frame):
@@ -303,8 +316,7 @@ def exit_on_interrupt(program: str) -> Callable[[], None]:
     os.write(2, line)
     os._exit(INTERRUPTED)
 
-  previous = signal.signal(signal.SIGINT, exit_now)
-  return lambda: signal.signal(signal.SIGINT, previous)
+  return handling((signal.SIGINT,), exit_now)
 
 
 def mug_with_handle(seed: int, tries: int = 50):

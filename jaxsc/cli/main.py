@@ -60,14 +60,11 @@ def run(argv: list[str] | None = None) -> None:
   if entry is None or importlib.util.find_spec(entry[0]) is None:
     print(f"jaxsc: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
     sys.exit(2)
-  restore = command.exit_on_interrupt(f"jaxsc {name}")
-  try:
+  with command.exit_on_interrupt(f"jaxsc {name}"):
     # Before the command's imports, so before its first compilation.
     compile_cache.enable()
     module = importlib.import_module(entry[0])
     module.run([f"jaxsc {name}"] + argv[2:])
-  finally:
-    restore()
 
 
 if __name__ == "__main__":

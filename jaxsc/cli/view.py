@@ -28,7 +28,6 @@ import ipaddress
 import pathlib
 import signal
 import sys
-import threading
 import time
 
 from absl import app
@@ -72,17 +71,12 @@ def main(argv: list[str]) -> int:
 def _sleep_until_interrupted() -> None:
   """Sleeps until Ctrl-C raises KeyboardInterrupt, under Python's own
   handler: `jaxsc.cli.main`'s ends the process at once, and the server
-  is stopped here first."""
-  handler = None
-  if (threading.current_thread() is threading.main_thread()
-      and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):
-    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
-  try:
+  is stopped here first. An ignored SIGINT stays ignored."""
+  ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+  with command.handling(() if ignored else (signal.SIGINT,),
+                        signal.default_int_handler):
     while True:
       time.sleep(3600)
-  finally:
-    if handler is not None:
-      signal.signal(signal.SIGINT, handler)
 
 
 def serve(folder: pathlib.Path, host: str = "127.0.0.1", port: int = 8080,

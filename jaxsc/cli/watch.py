@@ -37,10 +37,10 @@ import os
 import pathlib
 import signal
 import stat
-import threading
 import time
 from collections.abc import Callable
 
+from jaxsc.cli import command
 from jaxsc.io import camera, capture, depth, rosbag
 
 # How long a depth image waits for the sidecar holding its intrinsics
@@ -288,19 +288,15 @@ class _Stopper:
     self.signal: str | None = None
     self.busy = False
     self._quiet = quiet
-    self._previous = {}
 
   def __enter__(self) -> _Stopper:
-    # Handlers can only be set in the main thread; elsewhere the caller's
-    # own handling stays.
-    if threading.current_thread() is threading.main_thread():
-      for number in (signal.SIGINT, signal.SIGTERM):
-        self._previous[number] = signal.signal(number, self._handle)
+    self._handling = command.handling((signal.SIGINT, signal.SIGTERM),
+                                      self._handle)
+    self._handling.__enter__()
     return self
 
   def __exit__(self, *exc) -> None:
-    for number, handler in self._previous.items():
-      signal.signal(number, handler)
+    self._handling.__exit__(*exc)
 
   def _handle(self, number, frame) -> None:
     del frame

@@ -181,7 +181,6 @@ def test_ctrl_c_is_one_line_and_status_130(capsys):
   assert err.strip() == "jaxsc probe: interrupted" and "Traceback" not in err
 
 
-
 def test_ctrl_c_during_start_up_stops_the_command(tmp_path):
   # Ctrl-C while JAX and the model load used to die in a traceback (an
   # extension turned the KeyboardInterrupt into an ImportError) or, a
@@ -214,6 +213,7 @@ def test_ctrl_c_during_start_up_stops_the_command(tmp_path):
     if process.returncode != 0:  # 0: the watch was running and stopped
       assert process.returncode in (command.INTERRUPTED, -signal.SIGINT), err
       assert err.strip().splitlines()[-1] == "jaxsc complete: interrupted"
+
 
 @pytest.mark.parametrize("value, problem", [
   ("0.5,0.5", "expected three fractions"),
