@@ -26,6 +26,9 @@ set -euo pipefail
 DATA=${DATA:-data}
 RUNS=${RUNS:-runs}
 STEPS=${STEPS:-3800}
+# Extra `jaxsc train` flags for both runs, e.g. a larger model:
+#   RUNS=runs/u32 EXTRA="--config.model.sizes.unet_start=32" STEPS=4800 ...
+read -r -a EXTRA_FLAGS <<< "${EXTRA:-}"
 CONFIG="cpu_vessels:candidate=planes64,schedule=cosine,steps=${STEPS}"
 # One thread per run, so that the two runs share the two cores evenly.
 SINGLE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -45,12 +48,13 @@ case "${1:-}" in
       --workers 2 --quiet
     ;;
   train)
+    mkdir -p "$RUNS"
     for head in trinary binary; do
       classes=3; [ "$head" = binary ] && classes=1
       XLA_FLAGS="$SINGLE" nohup jaxsc train --config="$CONFIG" \
         --workdir="$RUNS/$head" --config.data.directory="$DATA/vessels" \
         --config.model.num_classes=$classes --config.train.learning_rate=6e-4 \
-        --config.eval.every=500 > "$RUNS/$head.log" 2>&1 &
+        --config.eval.every=500 "${EXTRA_FLAGS[@]}" > "$RUNS/$head.log" 2>&1 &
     done
     wait
     ;;

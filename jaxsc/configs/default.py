@@ -88,6 +88,10 @@ def get_config(arg=None):
   # the same update in less memory (the grid32 model at batch 32 needs
   # about 4 parts to fit 24 GB of CPU RAM).
   config.train.microbatches = 1
+  # Decay of an exponential moving average of the weights, kept beside
+  # them; validation and the exported models then use the average. 0 keeps
+  # none (the paper's); e.g. 0.999 averages over about the last 1,000 steps.
+  config.train.ema_decay = 0.0
   config.train.log_every = 50        # steps between train-metric logs
   config.train.checkpoint_every = 1000
   config.train.keep_checkpoints = 2  # latest ones kept for resuming

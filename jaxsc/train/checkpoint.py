@@ -39,7 +39,10 @@ CONFIG_FILE = "config.json"
 COMPATIBILITY_KEYS = ("seed", "model", "data.source", "data.protocol",
                       "data.num_points", "data.num_queries",
                       "data.query_kinds", "data.augment",
-                      "data.synthetic_shapes", "train.batch_size")
+                      "data.synthetic_shapes", "train.batch_size",
+                      "train.ema_decay")
+# Values of keys that configs written before the key existed lack.
+_ABSENT_MEANS = {"train.ema_decay": 0.0}
 
 
 class CheckpointError(RuntimeError):
@@ -54,7 +57,11 @@ def _lookup(tree: dict, dotted: str) -> Any:
 
 def compatibility_keys(config: dict) -> dict[str, Any]:
   """The values of `COMPATIBILITY_KEYS` in a config dict."""
-  return {key: _lookup(config, key) for key in COMPATIBILITY_KEYS}
+  values = {key: _lookup(config, key) for key in COMPATIBILITY_KEYS}
+  for key, value in _ABSENT_MEANS.items():
+    if values[key] is None:
+      values[key] = value
+  return values
 
 
 def config_dict(config: ml_collections.ConfigDict | dict) -> dict:

@@ -175,6 +175,8 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
   _require(0 <= t.warmup_steps < max(t.num_steps, 1),
            "config.train.warmup_steps must lie in [0, num_steps)")
   _require(t.weight_decay >= 0, "config.train.weight_decay must be >= 0")
+  _require(0 <= t.ema_decay < 1, f"config.train.ema_decay must lie in "
+           f"[0, 1), got {t.ema_decay}")
   _require(0 <= t.b1 < 1 and 0 <= t.b2 < 1, "config.train.b1/b2 in [0, 1)")
   for name in ("every", "num_views", "early_stopping_patience"):
     _require(e[name] >= 0, f"config.eval.{name} must be >= 0")

@@ -5,10 +5,12 @@ a jitted, donated update over a data mesh, logs every
 `config.train.log_every` steps, validates every `config.eval.every` steps
 and checkpoints every `config.train.checkpoint_every` steps. Validation
 keeps the checkpoint of the best occupied F1 at tau = 0.5, as the official
-code selects models (the box flow: the lowest validation NLL). A workdir
-with a checkpoint is resumed: parameters, optimizer, step, data-iterator
-state and the best score so far, so a stopped and resumed run ends where an
-uninterrupted one does.
+code selects models (the box flow: the lowest validation NLL). With
+`config.train.ema_decay` > 0 the state also keeps an exponential moving
+average of the weights, and the average is what is validated and exported.
+A workdir with a checkpoint is resumed: parameters, optimizer, step,
+data-iterator state and the best score so far, so a stopped and resumed run
+ends where an uninterrupted one does.
 
 Files: `workdir/config.json`, `checkpoints/`, `best/`, `metrics.jsonl`,
 `tensorboard/`, and the exported parameters (`jaxsc.models.params_io`)
@@ -95,7 +97,8 @@ def _build(config, mesh):
   graphdef, params, model_state = state.split_model(model)
   tx = state.make_optimizer(config.train)
   abstract = jax.eval_shape(
-    lambda p, r: state.create_train_state(p, r, tx), params, model_state)
+    lambda p, r: state.create_train_state(p, r, tx, ema=_keeps_ema(config)),
+    params, model_state)
   sharding = parallel.replicated(mesh)
   abstract = jax.tree.map(
     lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding),
@@ -113,10 +116,15 @@ def _initial_state(config, tx, mesh) -> state.TrainState:
   try:
     model = factory.make_model(config.model, rngs=nnx.Rngs(config.seed))
     _, params, model_state = state.split_model(model)
-    init = state.create_train_state(params, model_state, tx)
+    init = state.create_train_state(params, model_state, tx,
+                                    ema=_keeps_ema(config))
   finally:
     jax.config.update("jax_disable_most_optimizations", was_disabled)
   return parallel.replicate(init, mesh)
+
+
+def _keeps_ema(config) -> bool:
+  return config.train.ema_decay > 0
 
 
 def load_flow(config) -> nnx.Module | None:
@@ -164,7 +172,7 @@ def evaluate(eval_step, train_state, batches, mesh) -> dict[str, float]:
   """
   parts: dict[str, list[np.ndarray]] = {}
   for batch in batches:
-    out = eval_step(train_state.params, train_state.model_state,
+    out = eval_step(train_state.eval_params, train_state.model_state,
                     parallel.shard_batch(inputs.process_slice(batch), mesh))
     real = np.any(batch.labels >= 0, axis=-1)
     # Every host gets every view's result, also from the others' devices.
@@ -197,7 +205,7 @@ def _export(path: str, config, graphdef, train_state) -> None:
   """Writes the model's variables in the stable npz format (process 0)."""
   if jax.process_index() != 0:
     return
-  host = jax.device_get((train_state.params, train_state.model_state))
+  host = jax.device_get((train_state.eval_params, train_state.model_state))
   model = nnx.merge(graphdef, *host)
   params_io.save_params(path, config.model, nnx.state(model))
 
@@ -285,7 +293,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
       run = _Run(config, workdir, mesh, graphdef, ckpts, logs)
       loss_fn = step.make_loss_fn(config, flow)
       train_step = step.make_train_step(graphdef, loss_fn, tx, mesh,
-                                        config.train.microbatches)
+                                        config.train.microbatches,
+                                        config.train.ema_decay)
       return _loop(run, train_step, iterator, train_state, progress)
     finally:
       logs.close()

@@ -26,6 +26,8 @@ class TrainState:
     nonfinite_step: `()` int32, the first step (counted from 1) whose loss
       was not finite, -1 while all were; kept on device so that the host
       reads it only when it logs or saves.
+    ema_params: the exponential moving average of `params`
+      (`config.train.ema_decay` > 0), or None when the run keeps none.
   """
 
   step: jax.Array
@@ -33,6 +35,12 @@ class TrainState:
   model_state: nnx.State
   opt_state: optax.OptState
   nonfinite_step: jax.Array
+  ema_params: nnx.State | None = None
+
+  @property
+  def eval_params(self) -> nnx.State:
+    """The weights a run validates and exports: the average if kept."""
+    return self.params if self.ema_params is None else self.ema_params
 
 
 def learning_rate(train_config) -> float:
@@ -93,11 +101,39 @@ def split_model(model: nnx.Module
 
 
 def create_train_state(params: nnx.State, model_state: nnx.State,
-                       tx: optax.GradientTransformation) -> TrainState:
-  """The state at step 0."""
+                       tx: optax.GradientTransformation, *,
+                       ema: bool = False) -> TrainState:
+  """The state at step 0; with `ema`, an average that starts at `params`."""
+  # A copy, not the same arrays: the step donates the whole state, and a
+  # buffer donated twice is an error.
+  average = jax.tree.map(jnp.copy, params) if ema else None
   return TrainState(step=jnp.zeros((), jnp.int32), params=params,
                     model_state=model_state, opt_state=tx.init(params),
-                    nonfinite_step=jnp.full((), -1, jnp.int32))
+                    nonfinite_step=jnp.full((), -1, jnp.int32),
+                    ema_params=average)
+
+
+def ema_update(average: nnx.State, params: nnx.State, step: jax.Array,
+               decay: float) -> nnx.State:
+  """One step of the weights' exponential moving average.
+
+  The decay is `min(decay, (1 + step) / (10 + step))`: early on the average
+  follows the weights closely, so that it is not dominated by the
+  initialisation for the first ~1 / (1 - decay) steps (the num_updates rule
+  of TensorFlow's ExponentialMovingAverage).
+
+  Args:
+    average: the average so far, a tree like `params`.
+    params: the weights after this step's update.
+    step: `()` int32, steps taken including this one.
+    decay: `config.train.ema_decay`, in (0, 1).
+
+  Returns:
+    The new average.
+  """
+  t = step.astype(jnp.float32)
+  rate = jnp.minimum(decay, (1.0 + t) / (10.0 + t))
+  return jax.tree.map(lambda a, p: p + rate * (a - p), average, params)
 
 
 def num_params(params: nnx.State) -> int:

@@ -37,7 +37,7 @@ from flax import nnx
 from jaxsc.geometry import voxels
 from jaxsc.models import vae
 from jaxsc.train import losses, parallel
-from jaxsc.train.state import TrainState
+from jaxsc.train.state import TrainState, ema_update
 from jaxsc.types import Batch
 
 LossFn = Callable[[nnx.Module, Batch, jax.Array],
@@ -258,7 +258,7 @@ def _accumulated(gradients, count: int):
 
 def make_train_step(graphdef: nnx.GraphDef, loss_fn: LossFn,
                     tx: optax.GradientTransformation, mesh,
-                    microbatches: int = 1):
+                    microbatches: int = 1, ema_decay: float = 0.0):
   """Builds the jitted, donating training step.
 
   Args:
@@ -269,6 +269,8 @@ def make_train_step(graphdef: nnx.GraphDef, loss_fn: LossFn,
     microbatches: split each batch into this many parts, run them one
       after another and average their gradients: the same update in a
       fraction of the memory (batch-norm statistics excepted).
+    ema_decay: the decay of the weights' moving average (`ema_update`),
+      updated after every step when the state keeps one.
 
   Returns:
     `train_step(state, batch, key) -> (state, metrics)`: `batch` a `Batch`
@@ -284,10 +286,14 @@ def make_train_step(graphdef: nnx.GraphDef, loss_fn: LossFn,
     (loss, (metrics, model_state)), grads = gradients(
       state.params, state.model_state, batch, key)
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    average = state.ema_params
+    if average is not None:
+      average = ema_update(average, params, state.step + 1, ema_decay)
     new_state = state.replace(
-      step=state.step + 1, params=optax.apply_updates(state.params, updates),
-      model_state=model_state, opt_state=opt_state,
-      nonfinite_step=_first_nonfinite(state, loss))
+      step=state.step + 1, params=params, model_state=model_state,
+      opt_state=opt_state, nonfinite_step=_first_nonfinite(state, loss),
+      ema_params=average)
     return new_state, {"loss": loss, "grad_norm": optax.global_norm(grads),
                        **metrics}
 

@@ -128,6 +128,27 @@ class CheckpointTest(absltest.TestCase):
     restored, _ = self._restore(longer)
     _assert_trees_equal(restored, self.state)
 
+  def test_the_weights_average_round_trips(self):
+    config = config_lib.load_config(_TINY, {"train.ema_decay": 0.99})
+    average = jax.tree.map(lambda x: x + 1, self.state.params)
+    self.state = self.state.replace(ema_params=average)
+    ckpts = checkpoint.Checkpoints(self.workdir, keep=2)
+    ckpts.save(5, self.state, {"data": {}}, config)
+    ckpts.close()
+    restored, _ = self._restore(config)
+    _assert_trees_equal(restored, self.state)
+    # A run that keeps no average cannot resume one that does.
+    with self.assertRaisesRegex(checkpoint.CheckpointError,
+                                "incompatible.*ema_decay"):
+      self._restore(self.config)
+
+  def test_configs_from_before_the_average_mean_none(self):
+    stored = checkpoint.config_dict(self.config)
+    del stored["train"]["ema_decay"]
+    self.assertEqual(checkpoint.compatibility_keys(stored),
+                     checkpoint.compatibility_keys(
+                       checkpoint.config_dict(self.config)))
+
   def _data_files(self, count):
     """The `count` largest array files of the saved state."""
     root = os.path.join(self.workdir, checkpoint.CHECKPOINT_DIR, "5",

@@ -9,6 +9,7 @@ import tempfile
 import jax
 import numpy as np
 from absl.testing import absltest
+from flax import nnx
 
 from jaxsc.models import occupancy, params_io
 from jaxsc.train import checkpoint, inputs, logs, loop
@@ -110,6 +111,28 @@ class LoopTest(absltest.TestCase):
                                                "events.out.tfevents.*")))
     with open(os.path.join(workdir, checkpoint.CONFIG_FILE)) as f:
       self.assertEqual(json.load(f)["data"]["source"], "synthetic")
+
+  def test_the_weights_average_is_validated_and_exported(self):
+    self._fast_compile()
+    config = config_lib.load_config(_TINY, {**_SHORT, "eval.every": 3,
+                                            "eval.num_views": 8,
+                                            "train.ema_decay": 0.9})
+    workdir = self._workdir()
+    final = jax.device_get(loop.train_and_evaluate(config, workdir))
+    for export in (loop.LAST_EXPORT, loop.BEST_EXPORT):
+      model, _ = params_io.load_model(os.path.join(workdir, export))
+      exported = jax.tree.leaves(nnx.state(model, nnx.Param))
+      if export == loop.LAST_EXPORT:
+        for got, want in zip(exported, jax.tree.leaves(final.ema_params),
+                             strict=True):
+          np.testing.assert_array_equal(got, want)
+    # The best is one of the validated averages (steps 3 and 6), never
+    # the raw weights of the last step.
+    self.assertFalse(all(np.array_equal(a, b) for a, b in zip(
+      exported, jax.tree.leaves(final.params), strict=True)))
+    val = [r["step"] for r in logs.read_metrics(workdir)
+           if r["split"] == "val"]
+    self.assertEqual(val, [3, 6])
 
   def test_resumed_run_ends_like_an_uninterrupted_one(self):
     self._fast_compile()

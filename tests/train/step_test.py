@@ -132,6 +132,36 @@ class TrainStepTest(parameterized.TestCase):
       np.testing.assert_allclose(metrics["draw"], want, rtol=1e-6)
     self.assertEqual(int(train_state.step), 3)
 
+  def test_the_average_follows_the_weights_and_leaves_them_alone(self):
+    mesh = parallel.make_mesh(1)
+    graphdef, params, rest = state.split_model(_Probe())
+    tx = optax.sgd(0.1)
+    batch = parallel.shard_batch(_batch(_config()), mesh)
+    runs = []
+    for decay in (0.0, 0.5):
+      train_state = parallel.replicate(state.create_train_state(
+        params, rest, tx, ema=decay > 0), mesh)
+      train_step = step.make_train_step(graphdef, _probe_loss, tx, mesh,
+                                        ema_decay=decay)
+      weights = [np.asarray(train_state.params["w"][...])]
+      for _ in range(4):
+        train_state, _ = train_step(train_state, batch, jax.random.key(0))
+        weights.append(np.asarray(train_state.params["w"][...]))
+      runs.append((train_state, weights))
+    (plain, plain_weights), (kept, weights) = runs
+    self.assertIsNone(plain.ema_params)
+    np.testing.assert_array_equal(weights, plain_weights)
+    # By hand: rate min(0.5, (1 + t) / (10 + t)) = 2/11, 3/12, 4/13, 0.5.
+    average = weights[0]
+    for t in range(1, 5):
+      rate = min(0.5, (1 + t) / (10 + t))
+      average = weights[t] + rate * (average - weights[t])
+    np.testing.assert_allclose(kept.ema_params["w"][...], average,
+                               rtol=1e-6)
+    self.assertFalse(np.allclose(average, weights[-1]))
+    self.assertIs(kept.eval_params, kept.ema_params)
+    self.assertIs(plain.eval_params, plain.params)
+
   def test_first_nonfinite_step_is_recorded(self):
     train_state, train_step, mesh = self._probe_step()
     good = _batch(_config())
