@@ -133,7 +133,7 @@ def ema_update(average: nnx.State, params: nnx.State, step: jax.Array,
   """
   t = step.astype(jnp.float32)
   rate = jnp.minimum(decay, (1.0 + t) / (10.0 + t))
-  return jax.tree.map(lambda a, p: p + rate * (a - p), average, params)
+  return optax.incremental_update(params, average, step_size=1.0 - rate)
 
 
 def num_params(params: nnx.State) -> int:
