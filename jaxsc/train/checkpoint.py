@@ -18,6 +18,7 @@ says what is wrong and nothing is overwritten.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -116,6 +117,31 @@ def _await_tmp_cleanup(manager: ocp.CheckpointManager) -> None:
     wait()
 
 
+def _restore_items(manager, step: int, abstract_state) -> tuple[Any, dict]:
+  """The state and the progress of one step.
+
+  Checkpoints written before `TrainState` had `ema_params` lack the field,
+  and orbax refuses a target with a field the files do not hold; a run that
+  keeps no average restores them through a target without it.
+  """
+  def restore(target):
+    restored = manager.restore(step, args=ocp.args.Composite(
+      state=ocp.args.StandardRestore(target),
+      progress=ocp.args.JsonRestore()))
+    return restored["state"], dict(restored["progress"])
+
+  try:
+    return restore(abstract_state)
+  except Exception:  # noqa: BLE001 - orbax raises many kinds
+    if abstract_state.ema_params is not None:
+      raise
+    fields = {f.name: getattr(abstract_state, f.name)
+              for f in dataclasses.fields(abstract_state)
+              if f.name != "ema_params"}
+    state, progress = restore(fields)
+    return type(abstract_state)(**state), progress
+
+
 class Checkpoints:
   """The latest and the best checkpoints of one workdir."""
 
@@ -193,15 +219,12 @@ class Checkpoints:
     stored = self._read_json(manager, step, "config", where)
     self._check_compatible(stored, config_dict(config), where)
     try:
-      restored = manager.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract_state),
-        progress=ocp.args.JsonRestore()))
+      state, progress = _restore_items(manager, step, abstract_state)
     except Exception as e:  # noqa: BLE001 - orbax raises many kinds
       raise CheckpointError(
         f"checkpoint {where} is corrupt or does not fit this model "
         f"({type(e).__name__}: {str(e)[:300]}); move it away or use another "
         "--workdir") from e
-    state, progress = restored["state"], dict(restored["progress"])
     if fingerprint(state) != progress.pop("fingerprint", None):
       raise CheckpointError(
         f"checkpoint {where} is corrupt: its arrays do not match the digest "

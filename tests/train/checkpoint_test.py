@@ -1,5 +1,6 @@
 """Checkpoints round-trip; corrupt or foreign ones are refused."""
 
+import dataclasses
 import glob
 import os
 import shutil
@@ -11,7 +12,8 @@ import tempfile
 import jax
 import numpy as np
 from absl.testing import absltest
-from flax import nnx
+import optax
+from flax import nnx, struct
 
 from jaxsc.models import factory
 from jaxsc.train import checkpoint, parallel, state
@@ -148,6 +150,34 @@ class CheckpointTest(absltest.TestCase):
     self.assertEqual(checkpoint.compatibility_keys(stored),
                      checkpoint.compatibility_keys(
                        checkpoint.config_dict(self.config)))
+
+  def test_checkpoints_from_before_the_average_resume(self):
+    # The layout of TrainState before it had `ema_params`, fields in the
+    # same order, so the stored digest is the one the old code wrote.
+    @struct.dataclass
+    class OldTrainState:
+      step: jax.Array
+      params: nnx.State
+      model_state: nnx.State
+      opt_state: optax.OptState
+      nonfinite_step: jax.Array
+
+    old = OldTrainState(**{f.name: getattr(self.state, f.name)
+                           for f in dataclasses.fields(OldTrainState)})
+    stored = checkpoint.config_dict(self.config)
+    del stored["train"]["ema_decay"]
+    ckpts = checkpoint.Checkpoints(self.workdir, keep=2)
+    ckpts.save(5, old, {"data": {"next_index": 5}}, stored)
+    ckpts.close()
+    restored, progress = self._restore()
+    self.assertIsInstance(restored, state.TrainState)
+    self.assertIsNone(restored.ema_params)
+    _assert_trees_equal(restored, self.state)
+    self.assertEqual(progress, {"data": {"next_index": 5}})
+    # A run that keeps an average cannot start one from such a checkpoint.
+    with self.assertRaisesRegex(checkpoint.CheckpointError,
+                                "incompatible.*ema_decay"):
+      self._restore(config_lib.load_config(_TINY, {"train.ema_decay": 0.9}))
 
   def _data_files(self, count):
     """The `count` largest array files of the saved state."""
