@@ -2,11 +2,11 @@
 # Rebuilds the committed default models (jaxsc/assets/models/) on the vessel
 # family, as they were made on the 2-core CPU (docs/default_models.md):
 #
-#   bash experiments/default_models.sh data   # ~15 min: train/val/test + stress
+#   bash experiments/default_models.sh data   # ~20 min: train/val/test, stress, tuning
 #   STEPS=3800 bash experiments/default_models.sh train  # both at once, ~93 min
 #   STEPS=6800 bash experiments/default_models.sh train  # resumes, ~77 min
 #   STEPS=10000 bash experiments/default_models.sh train # resumes, ~70 min
-#   bash experiments/default_models.sh tune   # thresholds on val, into runs/
+#   bash experiments/default_models.sh tune   # thresholds on the tuning set
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
 # A second `train` resumes each run from its last checkpoint with the
@@ -46,6 +46,12 @@ case "${1:-}" in
     jaxsc data -o "$DATA/vessels_stress" --family vessels \
       --family_split stress --num_objects 40 --views_per_object 8 --seed 7 \
       --workers 2 --quiet
+    # The tuning set: 300 new objects of the training ranges, 2 views each,
+    # all of them in one split. The 60 validation objects hold 4 jugs, too
+    # few to tell how often a jug's hidden handle is covered (the hardest
+    # kind: 69 % of it at tau_u 0.01 on the test split, mugs 99 %).
+    jaxsc data -o "$DATA/vessels_tune" --family vessels --num_objects 300 \
+      --views_per_object 2 --view_split 0,1,0 --seed 11 --workers 2 --quiet
     ;;
   train)
     mkdir -p "$RUNS"
@@ -63,8 +69,8 @@ case "${1:-}" in
     for pair in trinary:trinary binary:gradient; do
       head=${pair%%:*}; method=${pair##*:}
       XLA_FLAGS="$SINGLE" jaxsc sweep --model="$RUNS/$head/model_best.npz" \
-        --method="$method" --dataset="$DATA/vessels" --protocol=instance \
-        --split=val --max_views=120 --write_model --quiet \
+        --method="$method" --dataset="$DATA/vessels_tune" --protocol=view \
+        --split=val --write_model --quiet \
         --output="$RUNS/sweep_$head" > "$RUNS/sweep_$head.log" 2>&1 &
     done
     wait

@@ -63,8 +63,8 @@ _TAUS = _define("list", "taus", None,
                 "0.05,0.10,...,0.95")
 _TAUS_U = _define("list", "taus_u", None,
                   "uncertainty thresholds, comma-separated; default per "
-                  "method (trinary as --taus; gradient 0.005..0.4; dropout "
-                  "and vae 0.01..0.4)")
+                  "method (trinary 0.002..0.03 and as --taus; gradient "
+                  "0.005..0.4; dropout and vae 0.01..0.4)")
 _WRITE_MODEL = _define("bool", "write_model", False,
                        "store the iou and safe pairs in the model's "
                        "<model>.json")
@@ -76,6 +76,17 @@ _SAFE_CONFIDENCE = _define(
   "one-sided confidence with which the safe pair's mean recall reaches "
   "--safe_recall (bootstrap over the hidden-handle views); 0: the mean "
   "itself", lower_bound=0.0, upper_bound=0.999)
+_SAFE_RESAMPLE = _define(
+  "enum", "safe_resample", "objects",
+  "what the safe pair's bootstrap resamples: whole objects (the views of "
+  "one object share its handle, so their recalls are not independent) or "
+  "single views (the bound of sidecars written before 2026-12-21)",
+  enum_values=["objects", "views"])
+_SAFE_BY_KIND = _define(
+  "bool", "safe_by_kind", True,
+  "weigh the hidden-handle views' shape kinds (mug, jug, ...) by their "
+  "share of the dataset's training objects in the safe pair's recall, not "
+  "by the share the split happens to have")
 
 
 def parse_thresholds(values: list[str] | None, name: str
@@ -165,6 +176,8 @@ def sweep() -> int:
         batch_size=_DATA.batch_size.value, augment=_DATA.augment.value,
         seed=_DATA.seed.value, target=_SAFE_RECALL.value,
         confidence=_SAFE_CONFIDENCE.value,
+        by_object=_SAFE_RESAMPLE.value == "objects",
+        by_kind=_SAFE_BY_KIND.value,
         **_DATA.selection(), progress=bar.update)
     except DatasetError as err:
       log(f"error: --dataset: {err}")
@@ -204,8 +217,13 @@ def sweep() -> int:
     print(f"safe: threshold {safe.threshold:.3g}, uncertain_threshold "
           f"{safe.uncertain_threshold:.3g} (hidden-handle recall "
           f"{_percent(safe.handle_recall)} on {safe.num_views} views"
+          + (f" of {safe.num_objects} objects" if safe.num_objects else "")
           + (f", lower bound {_percent(safe.recall_bound)} at "
-             f"{safe.confidence:.0%}" if safe.confidence else "")
+             f"{safe.confidence:.0%} resampling {safe.resampled}"
+             if safe.confidence else "")
+          + (", kinds weighed " + ", ".join(
+            f"{k} {w:.0%}" for k, w in safe.kind_weights.items())
+             if safe.kind_weights else "")
           + f", uncertain volume {safe.volume_ratio:.1f}x the handle's"
           + ("" if safe.met else f"; target {_percent(safe.target)} not "
              "reached") + ")")

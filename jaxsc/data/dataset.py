@@ -381,6 +381,12 @@ class Dataset:
         evicted.close()
     return reader
 
+  def object_meta(self, obj: int) -> dict:
+    """Object `obj`'s shard header (name, shape parameters, source, axis),
+    without decoding its query points."""
+    with self._lock:
+      return self._open(obj).meta
+
   def object(self, obj: int) -> ObjectRecord:
     """The query points of object `obj` (decoded once per process)."""
     with self._lock:

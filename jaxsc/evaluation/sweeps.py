@@ -48,6 +48,8 @@ class PointOutputs:
     hidden: `(v,)` bool, views whose handle is hidden from the camera.
     carved: `(v, m)` bool, queries the camera saw as free
       (`completion.carving`), never uncertain; or None (no carving).
+    objects: `(v,)` int, the object each view shows, or None (unknown).
+    kinds: `(v,)` str, its shape kind (`views.shape_kind`), or None.
   """
 
   method: str
@@ -60,6 +62,8 @@ class PointOutputs:
   handle: np.ndarray | None = None
   hidden: np.ndarray | None = None
   carved: np.ndarray | None = None
+  objects: np.ndarray | None = None
+  kinds: np.ndarray | None = None
 
   def views(self, keep: np.ndarray) -> PointOutputs:
     """The outputs of the views `keep` (`(v,)` bool) only."""
@@ -69,7 +73,9 @@ class PointOutputs:
       counts=self.counts[keep],
       handle=None if self.handle is None else self.handle[keep],
       hidden=None if self.hidden is None else self.hidden[keep],
-      carved=None if self.carved is None else self.carved[keep])
+      carved=None if self.carved is None else self.carved[keep],
+      objects=None if self.objects is None else self.objects[keep],
+      kinds=None if self.kinds is None else self.kinds[keep])
 
   def scores(self) -> np.ndarray:
     """`(v, m)` the probability the occupancy threshold compares with."""
@@ -135,6 +141,7 @@ def collect_outputs(model: completion.Model, root: str, *,
     gradient_of=gradient_of)
   config = views.pipeline_config(model, augment=augment, seed=seed)
   description = methods.get(method)
+  dataset = dataset_lib.Dataset(root)
   collected = []
   for batch in views.view_batches(root, protocol, split, config,
                                   max_views=max_views, batch_size=batch_size,
@@ -153,7 +160,9 @@ def collect_outputs(model: completion.Model, root: str, *,
       collected.append((element["labels"], first[i, :count],
                         second[i, :count], encoded.reference[i],
                         element["handle"][:count],
-                        views.handle_view(element) == "hidden", free))
+                        views.handle_view(element) == "hidden", free,
+                        int(element["object"]),
+                        views.object_kind(dataset, int(element["object"]))))
     if progress is not None:
       progress(len(batch.elements))
   width = max(len(v[0]) for v in collected)
@@ -169,7 +178,8 @@ def collect_outputs(model: completion.Model, root: str, *,
     np.array([len(v[0]) for v in collected]),
     gradient_of if len(description.variants) > 1 else None,
     stack(4, False, bool), np.array([v[5] for v in collected]),
-    stack(6, False, bool) if carve else None)
+    stack(6, False, bool) if carve else None,
+    np.array([v[7] for v in collected]), np.array([v[8] for v in collected]))
 
 
 def sweep_outputs(outputs: PointOutputs, taus: Sequence[float] | None = None,
@@ -216,7 +226,12 @@ class SafePoint:
     num_views: hidden-handle views it was tuned on.
     confidence: the one-sided confidence of `recall_bound` (0: the mean).
     recall_bound: the lower bound of the mean recall at `confidence`, by
-      the percentile bootstrap over the views (`bootstrap`).
+      the percentile bootstrap (`bootstrap`).
+    resampled: what the bootstrap drew: "objects" (every view of a drawn
+      object) or "views" (sidecars written before objects were).
+    num_objects: the objects those views show (0: not known).
+    kind_weights: `{kind: share}` the bound weighs the shape kinds of the
+      hidden-handle views by (`recall_bound`), or None (as sampled).
   """
 
   threshold: float
@@ -228,6 +243,9 @@ class SafePoint:
   num_views: int
   confidence: float = 0.0
   recall_bound: float = math.nan
+  resampled: str = "views"
+  num_objects: int = 0
+  kind_weights: dict | None = None
 
   def to_json(self) -> dict:
     """The point as stored in a model's sidecar."""
@@ -235,20 +253,44 @@ class SafePoint:
             for k, v in dataclasses.asdict(self).items()}
 
 
-def recall_bound(recalls: np.ndarray, confidence: float) -> float:
-  """The mean of per-view `recalls` (NaN ignored), or with `confidence` >
-  0.5 its one-sided lower bound at that confidence (percentile bootstrap
-  over the views, seeded)."""
-  if confidence <= 0.5:
-    return float(np.nanmean(recalls))
-  rows = [{"recall": float(value)} for value in recalls]
-  return float(bootstrap.bootstrap_intervals(
-    rows, confidence=2 * confidence - 1)["recall"].lo)
+def recall_bound(recalls: np.ndarray, confidence: float,
+                 objects: np.ndarray | None = None,
+                 kinds: np.ndarray | None = None,
+                 kind_weights: Mapping[str, float] | None = None) -> float:
+  """The mean recall, or with `confidence` > 0.5 its one-sided lower bound.
+
+  The seeded percentile bootstrap (`bootstrap.stratified_interval`) over
+  the views, or with `objects` over whole objects, since views of one
+  object share its handle and fail together. With `kinds` and
+  `kind_weights` the mean weighs each shape kind by its share of the
+  family, not of the split: on the vessel family mugs are covered alike in
+  validation and test, jugs far less, and a validation split with few jugs
+  overstates the recall new views will see.
+
+  Args:
+    recalls: `(v,)` per-view recalls, NaN ignored.
+    confidence: 0 (up to 0.5) for the mean itself, else in (0.5, 1).
+    objects: `(v,)` each view's object, or None.
+    kinds: `(v,)` each view's shape kind, or None.
+    kind_weights: `{kind: share}`, or None.
+
+  Returns:
+    The (weighted) mean or its lower bound.
+  """
+  weighted = kinds is not None and kind_weights is not None
+  interval = bootstrap.stratified_interval(
+    recalls, strata=kinds if weighted else None,
+    weights=kind_weights if weighted else None, groups=objects,
+    samples=1000 if confidence > 0.5 else 0,
+    confidence=max(2 * confidence - 1, 0.5))
+  return interval.mean if confidence <= 0.5 else interval.lo
 
 
 def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
                taus_u: Sequence[float] | None = None,
-               target: float = 0.95, confidence: float = 0.0
+               target: float = 0.95, confidence: float = 0.0,
+               by_object: bool = True,
+               kind_weights: Mapping[str, float] | None = None
                ) -> SafePoint | None:
   """The pair of least uncertain volume that covers hidden handles.
 
@@ -268,6 +310,12 @@ def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
     confidence: 0 (up to 0.5) compares the mean with `target`; in
       (0.5, 1) its one-sided lower bound at that confidence
       (`recall_bound`).
+    by_object: the bound resamples objects, not views (where `outputs`
+      knows them): with eight views per object, a validation split's 24
+      hidden-handle views may show only a dozen handles.
+    kind_weights: `{kind: share}` of the family (`views.kind_shares`): the
+      bound weighs the hidden-handle views' kinds by it (`recall_bound`);
+      None weighs them as the split has them.
 
   Returns:
     The `SafePoint`, or None where no view has a hidden handle.
@@ -281,6 +329,18 @@ def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
   taus = methods.TAUS if taus is None else tuple(taus)
   taus_u = description.taus_u if taus_u is None else tuple(taus_u)
   scores = hidden.scores()
+  objects = hidden.objects if by_object else None
+  resampled = "views" if objects is None else "objects"
+  num_objects = 0 if hidden.objects is None else len(set(hidden.objects))
+  if hidden.kinds is None or kind_weights is None:
+    kind_weights = None
+  else:
+    # Only the kinds the split can estimate weigh; the rest renormalise.
+    present = {str(k): float(kind_weights.get(str(k), 0.0))
+               for k in set(hidden.kinds)}
+    total = sum(present.values())
+    kind_weights = ({k: w / total for k, w in sorted(present.items())}
+                    if total > 0 else None)
   best = None
   for tau in taus:
     occupied = scores >= tau
@@ -290,7 +350,8 @@ def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
       cover = metrics.handle_coverage(hidden.labels, hidden.handle,
                                       occupied, hidden.uncertain(tau, tau_u))
       recall = float(np.nanmean(cover["handle/recall"]))
-      bound = recall_bound(cover["handle/recall"], confidence)
+      bound = recall_bound(cover["handle/recall"], confidence, objects,
+                           hidden.kinds, kind_weights)
       volume = float(np.nanmean(cover["handle/volume_ratio"]))
       # Met pairs rank by volume; unmet ones by the bound, after every met.
       met = bound >= target
@@ -298,7 +359,8 @@ def safe_point(outputs: PointOutputs, taus: Sequence[float] | None = None,
       if best is None or key > best[0]:
         best = (key, SafePoint(float(tau), float(tau_u), recall, volume,
                                float(target), met, len(hidden.labels),
-                               float(confidence), bound))
+                               float(confidence), bound, resampled,
+                               num_objects, kind_weights))
   return None if best is None else best[1]
 
 
@@ -352,6 +414,7 @@ def sweep_split(model: completion.Model, root: str, *,
                 taus: Sequence[float] | None = None,
                 taus_u: Sequence[float] | None = None,
                 target: float = 0.95, confidence: float = 0.0,
+                by_object: bool = True, by_kind: bool = True,
                 **kwargs) -> SweepResult:
   """Tunes a method's thresholds on a split, as the paper's Fig. "hyper".
 
@@ -369,6 +432,9 @@ def sweep_split(model: completion.Model, root: str, *,
     taus_u: see `sweep_outputs`.
     target: the hidden-handle recall of the `safe` point.
     confidence: see `safe_point`.
+    by_object: see `safe_point`.
+    by_kind: the safe bound weighs shape kinds by their share of the
+      dataset's training objects (`views.kind_shares`).
     **kwargs: `collect_outputs` keyword arguments (protocol, split,
       max_views, max_queries, batch_size, augment, seed, distribution,
       objects, progress).
@@ -379,6 +445,8 @@ def sweep_split(model: completion.Model, root: str, *,
   method = method or model.default_method
   variants = methods.get(method).variants
   sweeps, safe, num_views = {}, {}, 0
+  weights = (views.kind_shares(root, kwargs.get("protocol", "novel_view"))
+             if by_kind else None)
   for gradient_of in variants:
     outputs = collect_outputs(model, root, method=method,
                               gradient_of=gradient_of, **kwargs)
@@ -388,7 +456,8 @@ def sweep_split(model: completion.Model, root: str, *,
     # tau 0.05 "covered" 98 % of hidden handles at 77x their volume), and a
     # mesh that swollen misplaces every grasp elsewhere on the object.
     safe[gradient_of] = safe_point(
-      outputs, (sweeps[gradient_of].best_tau,), taus_u, target, confidence)
+      outputs, (sweeps[gradient_of].best_tau,), taus_u, target, confidence,
+      by_object, weights)
     num_views = len(outputs.labels)
   # max() keeps the first of equals: the logit, the official choice.
   chosen = max(variants, key=lambda v: _or_minus_inf(

@@ -429,6 +429,31 @@ def shape_kind(params: Mapping) -> tuple[str, str]:
   return ("mug" if "handle" in params else "mesh"), ""
 
 
+def object_kind(dataset: dataset_lib.Dataset, obj: int) -> str:
+  """The shape kind of a dataset's object `obj` (`shape_kind`)."""
+  return shape_kind(dataset.object_meta(obj).get("params") or {})[0]
+
+
+def kind_shares(root: str, protocol: str = "instance") -> dict[str, float]:
+  """`{kind: share}` of the shape kinds among a dataset's training objects.
+
+  The family's composition as the model was trained on it (420 objects of
+  the committed models' dataset), for weighing a smaller split's kinds.
+
+  Args:
+    root: the dataset directory.
+    protocol: "view", "instance" or a full protocol name.
+
+  Returns:
+    The shares, summing to 1, in sorted kind order.
+  """
+  dataset = dataset_lib.Dataset(root)
+  owned = dataset.manifest["splits"][protocol_name(protocol)]["train"][
+    "objects"]
+  kinds = [object_kind(dataset, int(o)) for o in owned]
+  return {k: kinds.count(k) / len(kinds) for k in sorted(set(kinds))}
+
+
 def _point_row(model, settings, element, occupied, uncertain,
                params) -> dict:
   labels = element["labels"]

@@ -56,3 +56,50 @@ def test_undefined_values_and_no_resampling():
     bootstrap.bootstrap_intervals(rows, samples=-1)
   with pytest.raises(ValueError, match="confidence"):
     bootstrap.bootstrap_intervals(rows, confidence=1.0)
+
+
+def test_whole_objects_are_resampled_with_groups():
+  # Eight identical views per object: resampling views counts 160 draws
+  # where there are 20, and the interval comes out far too narrow.
+  objects = _rows(20, seed=5)
+  rows = [row for row in objects for _ in range(8)]
+  groups = np.repeat(np.arange(20) * 7 + 3, 8)
+  by_view = bootstrap.bootstrap_intervals(rows, 1000)["a/iou"]
+  by_object = bootstrap.bootstrap_intervals(rows, 1000, groups=groups)["a/iou"]
+  alone = bootstrap.bootstrap_intervals(objects, 1000)["a/iou"]
+  assert by_object.mean == pytest.approx(alone.mean)
+  assert by_object.views == 160
+  width = lambda i: i.hi - i.lo  # noqa: E731
+  assert width(by_object) == pytest.approx(width(alone), rel=0.2)
+  assert width(by_view) == pytest.approx(width(alone) / math.sqrt(8),
+                                         rel=0.25)
+  # One group per row is the plain bootstrap, draw for draw.
+  assert bootstrap.bootstrap_intervals(
+    objects, 300, groups=np.arange(20)) == bootstrap.bootstrap_intervals(
+      objects, 300)
+  with pytest.raises(ValueError, match="one cluster per row"):
+    bootstrap.bootstrap_intervals(rows, 10, groups=np.arange(5))
+
+
+def test_a_stratified_mean_weighs_strata_by_the_population():
+  values = np.r_[np.full(18, 1.0), 0.4, 0.6]
+  kinds = np.array(["mug"] * 18 + ["jug"] * 2)
+  plain = bootstrap.stratified_interval(values, samples=500)
+  # As sampled, the jugs are a tenth; the population's half makes them
+  # pull the mean to the middle of the two kinds' means.
+  assert plain.mean == pytest.approx(0.95)
+  weighed = bootstrap.stratified_interval(
+    values, strata=kinds, weights={"mug": 0.5, "jug": 0.5, "bowl": 0.2},
+    samples=500)
+  assert weighed.mean == pytest.approx(0.75) and weighed.views == 20
+  # The jug stratum's two values are all it knows: it resamples those.
+  assert weighed.lo == pytest.approx(0.7, abs=1e-9)
+  assert weighed.hi == pytest.approx(0.8, abs=1e-9)
+  # Without strata: the bootstrap of the mean, draw for draw.
+  rows = _rows(40, seed=2)
+  iou = np.array([r["a/iou"] for r in rows])
+  same = bootstrap.stratified_interval(iou, samples=300, seed=1)
+  old = bootstrap.bootstrap_intervals(rows, 300, seed=1)["a/iou"]
+  assert same == pytest.approx(old)
+  assert math.isnan(bootstrap.stratified_interval(
+    values, strata=kinds, weights={"bowl": 1.0}).mean)

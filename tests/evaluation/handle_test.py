@@ -103,6 +103,51 @@ def test_a_confident_safe_point_keeps_a_margin_over_the_target():
   assert 0.8 <= sweeps.recall_bound(recalls, 0.9) < 0.925
 
 
+def test_the_safe_bound_resamples_objects_whose_views_fail_together():
+  outputs = _outputs()
+  recalls = np.array([1.0, 1.0, 1.0, 0.8, 0.8, 0.8])
+  objects = np.array([4, 4, 4, 9, 9, 9])
+  # Two objects, not six views: the bound falls to the worse object's.
+  assert sweeps.recall_bound(recalls, 0.9, objects) == pytest.approx(0.8)
+  assert sweeps.recall_bound(recalls, 0.9) > 0.8
+  taus_u = (0.2, 0.24, 0.28, 0.32)
+  known = dataclasses.replace(outputs, objects=np.array([0, 0, 1, 1, 2, 2]))
+  by_object = sweeps.safe_point(known, (0.5,), taus_u, target=0.9,
+                                confidence=0.9)
+  by_view = sweeps.safe_point(known, (0.5,), taus_u, target=0.9,
+                              confidence=0.9, by_object=False)
+  assert by_object.resampled == "objects" and by_object.num_objects == 3
+  assert by_view.resampled == "views" and by_view.num_objects == 3
+  assert by_object.recall_bound <= by_view.recall_bound
+  assert by_object.uncertain_threshold <= by_view.uncertain_threshold
+  # Outputs that do not know their objects resample views.
+  assert sweeps.safe_point(outputs, (0.5,), taus_u, target=0.9,
+                           confidence=0.9).resampled == "views"
+
+
+def test_the_safe_bound_weighs_kinds_as_the_family_has_them():
+  outputs = _outputs()
+  # Two of six views are jugs, whose handles the region covers less.
+  kinds = np.array(["mug", "mug", "jug", "mug", "mug", "jug"])
+  p_unc = np.where(kinds[:, None] == "jug", 0.5, 1.0) * outputs.second
+  jugs = dataclasses.replace(outputs, second=p_unc.astype(np.float32),
+                             kinds=kinds, objects=np.arange(6))
+  taus_u = (0.1, 0.14, 0.18, 0.22, 0.26)
+  as_sampled = sweeps.safe_point(jugs, (0.5,), taus_u, target=0.85,
+                                 confidence=0.9)
+  family = sweeps.safe_point(jugs, (0.5,), taus_u, target=0.85,
+                             confidence=0.9,
+                             kind_weights={"mug": 0.2, "jug": 0.6,
+                                           "bowl": 0.2})
+  assert as_sampled.kind_weights is None
+  # Renormalised over the kinds the split has.
+  assert family.kind_weights == pytest.approx({"jug": 0.75, "mug": 0.25})
+  assert family.met and family.recall_bound >= 0.85
+  # Jugs weigh three times their share of the split: a lower tau_u.
+  assert family.uncertain_threshold < as_sampled.uncertain_threshold
+  assert family.volume_ratio > as_sampled.volume_ratio
+
+
 def test_safe_point_falls_back_to_highest_recall_and_says_so():
   outputs = _outputs()
   safe = sweeps.safe_point(outputs, (0.5,), (0.65, 0.7), target=0.95)

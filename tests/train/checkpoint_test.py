@@ -11,8 +11,8 @@ import tempfile
 
 import jax
 import numpy as np
-from absl.testing import absltest
 import optax
+from absl.testing import absltest
 from flax import nnx, struct
 
 from jaxsc.models import factory
