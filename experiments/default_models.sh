@@ -2,19 +2,26 @@
 # Rebuilds the committed default models (jaxsc/assets/models/) on the vessel
 # family, as they were made on the 2-core CPU (docs/default_models.md):
 #
-#   bash experiments/default_models.sh data   # ~20 min: train/val/test, stress, tuning
-#   STEPS=3800 bash experiments/default_models.sh train  # both at once, ~93 min
-#   STEPS=6800 bash experiments/default_models.sh train  # resumes, ~77 min
-#   STEPS=10000 bash experiments/default_models.sh train # resumes, ~70 min
+#   bash experiments/default_models.sh data   # ~30 min: train/val/test, stress, tuning
+#   T32="--config.model.sizes.unet_start=32"
+#   HEADS=trinary EXTRA="$T32" STEPS=5500 bash experiments/default_models.sh train
+#   HEADS=trinary EXTRA="$T32" STEPS=9000 bash experiments/default_models.sh train
+#                                    # 110 min, then resumed: 68 min, alone
+#   HEADS=binary STEPS=3800 bash experiments/default_models.sh train  # ~93 min
+#   HEADS=binary STEPS=6800 bash experiments/default_models.sh train  # resumes
+#   HEADS=binary STEPS=10000 bash experiments/default_models.sh train # resumes
 #   bash experiments/default_models.sh tune   # thresholds on the tuning set
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
 # A second `train` resumes each run from its last checkpoint with the
 # cosine schedule stretched to the new STEPS (a warm restart; the resume
 # keeps the optimizer, the data stream and the best score so far). The
-# committed models ran 3,800 steps, then 450 with STEPS=7600, then
-# STEPS=6800 to the end, then STEPS=10000 (docs/default_models.md). A
-# fourth stage, STEPS=13000, gained nothing and was not adopted.
+# committed binary model ran 3,800 steps, then 450 with STEPS=7600, then
+# STEPS=6800 to the end, then STEPS=10000 (docs/default_models.md; both
+# heads at once then, one core each, as HEADS unset still does). A fourth
+# stage, STEPS=13000, gained nothing and was not adopted. The committed
+# trinary model has a 32-channel U-Net and ran alone on both cores (two
+# runs at once contend for memory bandwidth: 0.53 steps/s each).
 #
 # then copy runs/<head>/model_best.{npz,json} to jaxsc/assets/models/<head>.*
 # (docs/default_models.md has the tables this makes).
@@ -26,9 +33,11 @@ set -euo pipefail
 DATA=${DATA:-data}
 RUNS=${RUNS:-runs}
 STEPS=${STEPS:-3800}
-# Extra `jaxsc train` flags for both runs, e.g. a larger model:
+# Extra `jaxsc train` flags for the runs, e.g. a larger model:
 #   RUNS=runs/u32 EXTRA="--config.model.sizes.unet_start=32" STEPS=4800 ...
 read -r -a EXTRA_FLAGS <<< "${EXTRA:-}"
+# The heads to train: both at once by default, or one alone.
+read -r -a HEAD_LIST <<< "${HEADS:-trinary binary}"
 CONFIG="cpu_vessels:candidate=planes64,schedule=cosine,steps=${STEPS}"
 # One thread per run, so that the two runs share the two cores evenly.
 SINGLE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -55,9 +64,11 @@ case "${1:-}" in
     ;;
   train)
     mkdir -p "$RUNS"
-    for head in trinary binary; do
+    # A run alone keeps XLA's threads on every core.
+    threads="$SINGLE"; [ "${#HEAD_LIST[@]}" -eq 1 ] && threads=""
+    for head in "${HEAD_LIST[@]}"; do
       classes=3; [ "$head" = binary ] && classes=1
-      XLA_FLAGS="$SINGLE" nohup jaxsc train --config="$CONFIG" \
+      XLA_FLAGS="$threads" nohup jaxsc train --config="$CONFIG" \
         --workdir="$RUNS/$head" --config.data.directory="$DATA/vessels" \
         --config.model.num_classes=$classes --config.train.learning_rate=6e-4 \
         --config.eval.every=500 "${EXTRA_FLAGS[@]}" > "$RUNS/$head.log" 2>&1 &

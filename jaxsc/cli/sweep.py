@@ -63,7 +63,7 @@ _TAUS = _define("list", "taus", None,
                 "0.05,0.10,...,0.95")
 _TAUS_U = _define("list", "taus_u", None,
                   "uncertainty thresholds, comma-separated; default per "
-                  "method (trinary 0.002..0.03 and as --taus; gradient "
+                  "method (trinary 0.0005..0.03 and as --taus; gradient "
                   "0.005..0.4; dropout and vae 0.01..0.4)")
 _WRITE_MODEL = _define("bool", "write_model", False,
                        "store the iou and safe pairs in the model's "

@@ -373,10 +373,10 @@ _REGISTRY = {m.name: m for m in (
     name="trinary", model="trinary", needs="a 3-class ConvONet",
     # Below 0.05 too: a short training leaves p(uncertain) low over a
     # hidden handle, and the safe point may need a pair down there (a
-    # sharper model puts even less there: the 32-channel candidate's safe
-    # pair needed tau_u under 0.01).
+    # sharper model puts even less there: the 32-channel model's safe pair
+    # is tau_u 0.001).
     accepts=_conv_onet(3), thresholds=(0.5, 0.2),
-    taus_u=(0.002, 0.005, 0.01, 0.02, 0.03) + TAUS,
+    taus_u=(0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03) + TAUS,
     ordered=False, max_tau_u=None, filter_uncertain=False, pad_score=0.0,
     variants=(None,), parts=_trinary_parts, uncertain_of=_trinary_uncertain,
     regions=lambda out, tau, tau_u, reference: rules.trinary_rule(
