@@ -65,7 +65,8 @@ _UNCERTAIN_CELLS = _define(
   "grid nodes per object size of the true uncertain region's mesh (0: no "
   "uncertain Chamfer-L1)", lower_bound=0)
 _BOOTSTRAP = _define("integer", "bootstrap", 1000,
-                     "bootstrap resamples of the views for the summary's "
+                     "bootstrap resamples of the objects (all the views of "
+                     "each) for the summary's "
                      "95 % intervals (0: off)", lower_bound=0)
 _POINT = _define("enum", "operating_point", None,
                  "each model's tuned (tau, tau_u) pair: safe or iou; "
@@ -212,7 +213,7 @@ def evaluate() -> int:
   report.write_csv(out / "views.csv", rows)
   coverage = report.coverage_markdown(rows)
   resampling = {"samples": _BOOTSTRAP.value, "seed": _DATA.seed.value,
-                "confidence": 0.95}
+                "confidence": 0.95, "resampled": "objects"}
   atomic.write_text(out / "summary.md", report.summary_markdown(
     means, columns, info) + coverage + "\n" + report.intervals_markdown(
       intervals, empty, resampling))

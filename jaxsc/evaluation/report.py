@@ -188,7 +188,8 @@ def intervals_markdown(
   Args:
     intervals: `{column: bootstrap.bootstrap_intervals(...)}`.
     empty: `{column: empty_predictions(rows)}`.
-    resampling: `{"samples", "seed", "confidence"}` of the intervals.
+    resampling: `{"samples", "seed", "confidence", "resampled"}` of the
+      intervals ("resampled": "objects" or "views").
 
   Returns:
     Markdown: one table of `mean [lo, hi] (views)` (percent, CD x100,
@@ -197,7 +198,8 @@ def intervals_markdown(
   columns = list(intervals)
   if resampling["samples"]:
     lines = [f"{100 * resampling['confidence']:.0f} % bootstrap intervals "
-             f"({resampling['samples']} resamples of the views, seed "
+             f"({resampling['samples']} resamples of the "
+             f"{resampling.get('resampled', 'views')}, seed "
              f"{resampling['seed']}): mean [lo, hi] (views with a value)."]
   else:
     lines = ["Means (views with a value); bootstrap off."]

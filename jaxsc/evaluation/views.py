@@ -396,19 +396,28 @@ def mean_view_metrics(rows: Sequence[Mapping]) -> dict[str, float]:
 
 
 def view_intervals(rows: Sequence[Mapping], samples: int = 1000,
-                   seed: int = 0) -> dict[str, bootstrap.Interval]:
-  """`mean_view_metrics` with 95 % bootstrap intervals over the views.
+                   seed: int = 0, by_object: bool = True
+                   ) -> dict[str, bootstrap.Interval]:
+  """`mean_view_metrics` with 95 % bootstrap intervals.
+
+  The views of one object share its shape, so by default whole objects
+  are resampled (every view of a drawn object with it): resampling single
+  views would count eight views of one mug as eight independent draws.
 
   Args:
     rows: `evaluate_views` rows.
     samples: bootstrap resamples (0: means only).
     seed: seeds the resampling.
+    by_object: resample the rows' objects (where every row names one),
+      else the views.
 
   Returns:
     `bootstrap.bootstrap_intervals` of the metric keys.
   """
+  objects = [row.get("object") for row in rows]
+  groups = objects if by_object and None not in objects else None
   return bootstrap.bootstrap_intervals(metrics.metric_entries(rows),
-                                     samples, seed)
+                                     samples, seed, groups=groups)
 
 
 def handle_view(element: Mapping) -> str:

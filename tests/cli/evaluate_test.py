@@ -86,7 +86,8 @@ def test_evaluate_fills_one_column_per_model_and_method(root, models,
 def _check_intervals_and_empty(out, rows, summary, markdown):
   """Every figure's interval in summary.json and .md; empty counts."""
   assert summary["bootstrap"] == {"samples": 200, "seed": 0,
-                                  "confidence": 0.95}
+                                  "confidence": 0.95,
+                                  "resampled": "objects"}
   for name, column in summary["columns"].items():
     mine = [r for r in rows if r["column"] == name]
     intervals = column["intervals"]

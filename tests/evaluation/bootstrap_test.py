@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from jaxsc.evaluation import bootstrap
+from jaxsc.evaluation import bootstrap, views
 
 
 def _rows(n, seed=0):
@@ -103,3 +103,15 @@ def test_a_stratified_mean_weighs_strata_by_the_population():
   assert same == pytest.approx(old)
   assert math.isnan(bootstrap.stratified_interval(
     values, strata=kinds, weights={"bowl": 1.0}).mean)
+
+
+def test_evaluation_intervals_resample_the_objects_of_the_views():
+  rows = [{"view": 8 * o + j, "object": o, "occupied/iou": r["a/iou"]}
+          for o, r in enumerate(_rows(12, seed=9)) for j in range(8)]
+  by_object = views.view_intervals(rows, 500)["occupied/iou"]
+  by_view = views.view_intervals(rows, 500, by_object=False)["occupied/iou"]
+  assert by_object.mean == pytest.approx(by_view.mean)
+  assert (by_object.hi - by_object.lo) > 2 * (by_view.hi - by_view.lo)
+  # Rows that do not name their object resample views.
+  unnamed = [{k: v for k, v in row.items() if k != "object"} for row in rows]
+  assert views.view_intervals(unnamed, 500)["occupied/iou"] == by_view
