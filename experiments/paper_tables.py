@@ -11,8 +11,9 @@ names a column after its method). NAME starts with the protocol, "view" or
 "instance", which picks the paper's table to set beside it (Table I novel
 views, Table II novel instances). For every folder the script writes our
 table (each figure `mean [lo, hi]`, the 95 % bootstrap interval of
-`jaxsc evaluate`, in percent, CD x100), the paper's, and the paper's claims, each
-with "holds" or "fails" and whether the intervals separate the methods.
+`jaxsc evaluate`, in percent, CD x100), the paper's, and the paper's
+claims, each with "holds" or "fails" and whether the intervals separate
+the methods.
 The same numbers go to a JSON beside the markdown.
 
 The paper's numbers are its Tables I and II (ShapeNet mugs, 201 objects,
