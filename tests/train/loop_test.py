@@ -23,7 +23,7 @@ jax.config.update("jax_compilation_cache_dir", _CACHE.name)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 # Few cheap steps, a checkpoint every 2, no validation: for resume tests.
-_SHORT = {"train.num_steps": 6, "train.checkpoint_every": 2,
+_SHORT = {"num_devices": 1, "train.num_steps": 6, "train.checkpoint_every": 2,
           "train.log_every": 1, "train.batch_size": 4, "eval.every": 0,
           "data.num_points": 256, "data.num_queries": 256}
 
