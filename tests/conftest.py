@@ -100,26 +100,3 @@ def small_dataset(tmp_path_factory):
   generation.write_dataset(path, config, workers=1, progress=False)
   return path
 
-
-# The slowest tests (`pytest --durations`, 2026-12-21: 20-95 s each under
-# `-n 2`), started first: a long test drawn last leaves one worker idle
-# while the other finishes it, and the suite runs near its 10-minute budget.
-_SLOW_FIRST = (
-  "tests/train/loop_test.py::LoopTest::test_tiny_config_overfits_its_shapes",
-  "tests/train/multiprocess_test.py::test_two_processes_train_as_one",
-  "tests/train/parallel_test.py::DataParallelStepTest",
-  "tests/committed_models_test.py::test_committed_model_prints_what_the_",
-  "tests/train/loop_test.py::LoopTest::test_resumed_run_ends_like_an_",
-  "tests/cli/compile_cache_test.py::",
-  "tests/cli/complete_kill_test.py::",
-  "tests/cli/complete_processes_test.py::",
-)
-
-
-def pytest_collection_modifyitems(config, items):
-  """Moves the known slow tests to the front, in their collected order."""
-  del config
-  def rank(item):
-    return next((i for i, prefix in enumerate(_SLOW_FIRST)
-                 if item.nodeid.startswith(prefix)), len(_SLOW_FIRST))
-  items.sort(key=rank)
