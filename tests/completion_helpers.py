@@ -124,11 +124,10 @@ def experiment_module(name: str):
   return sys.modules[name]
 
 
-def run_processes(commands: list[list[str]], timeout: float = 480
-                  ) -> list:
-  """Runs `commands` at once (a job's processes, and any reference run
-  beside them) on CPU; returns their `CompletedProcess`es. The first
-  command's `{port}` becomes a free localhost port in all of them."""
+def start_processes(commands: list[list[str]]) -> list:
+  """Starts `commands` at once (a job's processes, and any reference run
+  beside them) on CPU; returns their `Popen`s for `wait_processes`. The
+  first command's `{port}` becomes a free localhost port in all of them."""
   import os
   import socket
   import subprocess
@@ -142,10 +141,17 @@ def run_processes(commands: list[list[str]], timeout: float = 480
              JAX_DISABLE_MOST_OPTIMIZATIONS="1",
              XLA_FLAGS="--xla_cpu_multi_thread_eigen=false "
                        "intra_op_parallelism_threads=1")
-  procs = [subprocess.Popen([arg.replace("{port}", str(port)) for arg in cmd],
-                            env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-           for cmd in commands]
+  return [subprocess.Popen([arg.replace("{port}", str(port)) for arg in cmd],
+                           env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+          for cmd in commands]
+
+
+def wait_processes(procs: list, timeout: float = 480) -> list:
+  """The `CompletedProcess`es of `start_processes`' `procs`; kills any
+  still running after `timeout` s (or on an error)."""
+  import subprocess
+
   done = []
   try:
     for proc in procs:
@@ -156,3 +162,10 @@ def run_processes(commands: list[list[str]], timeout: float = 480
     for proc in procs:
       proc.kill()
   return done
+
+
+def run_processes(commands: list[list[str]], timeout: float = 480
+                  ) -> list:
+  """`start_processes` then `wait_processes`: the runs' `CompletedProcess`es.
+  """
+  return wait_processes(start_processes(commands), timeout)

@@ -5,24 +5,44 @@ parameters of one process with the same global batch."""
 import sys
 
 import completion_helpers
+import jax
 import numpy as np
+
+from jaxsc.train import config as config_lib
+from jaxsc.train import loop
+
+_OVERRIDES = {"data.source": "views", "train.num_steps": 3,
+              "train.batch_size": 4, "train.checkpoint_every": 3,
+              "train.log_every": 1, "eval.every": 0, "data.num_points": 256,
+              "data.num_queries": 256}
 
 
 def _command(workdir, dataset, *extra):
+  flags = [f"--config.{key}={value}" for key, value in _OVERRIDES.items()]
   return [sys.executable, "-m", "jaxsc.cli.main", "train", "--config=tiny",
-          f"--workdir={workdir}", "--config.data.source=views",
-          f"--config.data.directory={dataset}", "--config.train.num_steps=3",
-          "--config.train.batch_size=4", "--config.train.checkpoint_every=3",
-          "--config.train.log_every=1", "--config.eval.every=0",
-          "--config.data.num_points=256", "--config.data.num_queries=256",
-          "--quiet", *extra]
+          f"--workdir={workdir}", f"--config.data.directory={dataset}",
+          *flags, "--quiet", *extra]
+
+
+def _train_here(workdir, dataset):
+  """The one-process reference, in this process on one device: a third
+  process beside the job's two would share the two cores with them."""
+  config = config_lib.load_config("tiny", {
+    **_OVERRIDES, "data.directory": str(dataset), "num_devices": 1})
+  jax.config.update("jax_disable_most_optimizations", True)
+  try:
+    loop.train_and_evaluate(config, str(workdir))
+  finally:
+    jax.config.update("jax_disable_most_optimizations", False)
 
 
 def test_two_processes_train_as_one(tmp_path, small_dataset):
   job = ["--num_processes=2", "--coordinator_address=localhost:{port}"]
-  runs = completion_helpers.run_processes(
+  procs = completion_helpers.start_processes(
     [_command(tmp_path / "two", small_dataset, *job, f"--process_id={k}")
-     for k in range(2)] + [_command(tmp_path / "one", small_dataset)])
+     for k in range(2)])
+  _train_here(tmp_path / "one", small_dataset)
+  runs = completion_helpers.wait_processes(procs)
   for run in runs:
     assert run.returncode == 0, run.stderr[-3000:]
   with np.load(tmp_path / "one" / "model_last.npz") as want, \

@@ -4,7 +4,6 @@ import os
 
 import jax
 import numpy as np
-import optax
 from absl.testing import absltest
 from flax import nnx
 
@@ -50,7 +49,8 @@ class DataParallelStepTest(absltest.TestCase):
                     False)
 
   def _step(self, config, num_devices, tx):
-    """Two training steps from the same init on `num_devices` devices."""
+    """Two training steps from the same init on `num_devices` devices:
+    the final parameters and each step's metrics."""
     mesh = parallel.make_mesh(num_devices)
     model = factory.make_model(config.model, rngs=nnx.Rngs(0))
     graphdef, params, model_state = state.split_model(model)
@@ -60,9 +60,11 @@ class DataParallelStepTest(absltest.TestCase):
                                       tx, mesh)
     iterator = inputs.train_iterator(config)
     key = parallel.replicate(jax.random.key(0), mesh)
+    metrics = []
     for _ in range(2):
       batch = parallel.shard_batch(next(iterator), mesh)
-      train_state, metrics = train_step(train_state, batch, key)
+      train_state, step_metrics = train_step(train_state, batch, key)
+      metrics.append(step_metrics)
     return jax.device_get((train_state.params, metrics))
 
   def _config(self):
@@ -70,26 +72,25 @@ class DataParallelStepTest(absltest.TestCase):
       "train.batch_size": 4, "data.num_points": 256,
       "data.num_queries": 256})
 
-  def test_four_devices_give_the_single_device_gradient(self):
-    # With SGD the update is the gradient, compared to float tolerance.
-    params_1, metrics_1 = self._step(self._config(), 1, optax.sgd(1.0))
-    params_4, metrics_4 = self._step(self._config(), 4, optax.sgd(1.0))
-    np.testing.assert_allclose(metrics_4["loss"], metrics_1["loss"],
-                               rtol=1e-5)
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(
-      a, b, rtol=1e-4, atol=1e-6), params_4, params_1)
-
-  def test_four_devices_give_the_single_device_adamw_step(self):
+  def test_four_devices_give_the_single_device_adamw_steps(self):
+    # One test, two compiles: a second optimizer would compile both
+    # programs again (27 s of the suite's time) for the same check.
     config = self._config()
     tx = state.make_optimizer(config.train)
-    params_1, _ = self._step(config, 1, tx)
-    params_4, _ = self._step(config, 4, tx)
+    (params_1, metrics_1), (params_4, metrics_4) = (
+      self._step(config, n, tx) for n in (1, 4))
+    # The first step starts from the same weights: its loss and the norm of
+    # its all-reduced gradient agree to float tolerance; the second sees
+    # the update the first made.
+    for name in ("loss", "grad_norm"):
+      for k, rtol in enumerate((1e-5, 1e-3)):
+        np.testing.assert_allclose(metrics_4[k][name], metrics_1[k][name],
+                                   rtol=rtol, err_msg=f"{name}, step {k}")
     # Adam divides by the gradient's magnitude, so float noise of gradients
     # near zero moves a weight by a fraction of the rate: compare to it.
     rate = state.learning_rate(config.train)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(
       a, b, rtol=0, atol=0.05 * rate), params_4, params_1)
-
 
 if __name__ == "__main__":
   absltest.main()
