@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import skimage.measure
 from absl.testing import absltest
 
 from jaxsc.meshing import grid, marching
@@ -63,6 +64,25 @@ class ExtractMeshTest(absltest.TestCase):
       moved.vertices, self.mesh.vertices * [2, 2, -2] + [1, -3, 0.5])
     # The mirror flips faces back, so the volume stays positive.
     np.testing.assert_allclose(moved.volume, 8 * self.mesh.volume)
+
+  def test_the_crop_gives_the_whole_grids_triangles(self):
+    # Two blobs, one touching a face of the cube, one inside, in a grid
+    # mostly below the level: meshed on the region's box, as on the whole
+    # padded grid.
+    axis = grid.VoxelGrid(40).axis()
+    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
+    values = np.maximum(
+      0.3 - np.sqrt((x - 0.7) ** 2 + y**2 + (z + 0.2) ** 2),
+      0.15 - np.sqrt((x + 0.1) ** 2 + (y - 0.3) ** 2 + z**2)) * 10
+    mesh = marching.extract_mesh(values, 0.0)
+    padded = np.pad(values.astype(np.float32), 1,
+                    constant_values=marching.PAD_VALUE)
+    vertices, faces, _, _ = skimage.measure.marching_cubes(
+      padded, 0.0, gradient_direction="ascent")
+    np.testing.assert_array_equal(mesh.faces, faces)
+    np.testing.assert_allclose(
+      mesh.vertices, grid.VoxelGrid(40).index_to_points(vertices - 1.0),
+      atol=1e-5)
 
   def test_empty_region_gives_an_empty_mesh(self):
     mesh = marching.extract_mesh(np.full((8, 8, 8), -5.0), 0.0)
