@@ -25,9 +25,11 @@ import os
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
+from absl import logging
 
 from jaxsc import atomic
 
@@ -36,14 +38,13 @@ BEST_DIR = "best"
 CONFIG_FILE = "config.json"
 # Keys that must agree between a checkpoint and the run that resumes it:
 # they fix the state's shapes and the data stream the iterator state indexes.
-# Steps, logging, validation and learning-rate settings may change.
+# Steps, logging, validation and learning-rate settings may change, and so
+# may `train.ema_decay`: a run that starts an average starts it at the
+# restored weights, one that stops it drops it (`restore`).
 COMPATIBILITY_KEYS = ("seed", "model", "data.source", "data.protocol",
                       "data.num_points", "data.num_queries",
                       "data.query_kinds", "data.augment",
-                      "data.synthetic_shapes", "train.batch_size",
-                      "train.ema_decay")
-# Values of keys that configs written before the key existed lack.
-_ABSENT_MEANS = {"train.ema_decay": 0.0}
+                      "data.synthetic_shapes", "train.batch_size")
 
 
 class CheckpointError(RuntimeError):
@@ -58,11 +59,7 @@ def _lookup(tree: dict, dotted: str) -> Any:
 
 def compatibility_keys(config: dict) -> dict[str, Any]:
   """The values of `COMPATIBILITY_KEYS` in a config dict."""
-  values = {key: _lookup(config, key) for key in COMPATIBILITY_KEYS}
-  for key, value in _ABSENT_MEANS.items():
-    if values[key] is None:
-      values[key] = value
-  return values
+  return {key: _lookup(config, key) for key in COMPATIBILITY_KEYS}
 
 
 def config_dict(config: ml_collections.ConfigDict | dict) -> dict:
@@ -118,11 +115,13 @@ def _await_tmp_cleanup(manager: ocp.CheckpointManager) -> None:
 
 
 def _restore_items(manager, step: int, abstract_state) -> tuple[Any, dict]:
-  """The state and the progress of one step.
+  """The state of one step as it was saved, and its progress.
 
-  Checkpoints written before `TrainState` had `ema_params` lack the field,
-  and orbax refuses a target with a field the files do not hold; a run that
-  keeps no average restores them through a target without it.
+  orbax refuses a target whose tree differs from the files', so the target
+  is the run's state, then the same with or without the weights' average
+  (a run that starts or stops one), then the fields without `ema_params`
+  (checkpoints written before `TrainState` had the field); the first that
+  fits is restored. `Checkpoints.restore` adapts the average afterwards.
   """
   def restore(target):
     restored = manager.restore(step, args=ocp.args.Composite(
@@ -130,16 +129,38 @@ def _restore_items(manager, step: int, abstract_state) -> tuple[Any, dict]:
       progress=ocp.args.JsonRestore()))
     return restored["state"], dict(restored["progress"])
 
-  try:
-    return restore(abstract_state)
-  except Exception:  # noqa: BLE001 - orbax raises many kinds
-    if abstract_state.ema_params is not None:
-      raise
-    fields = {f.name: getattr(abstract_state, f.name)
-              for f in dataclasses.fields(abstract_state)
-              if f.name != "ema_params"}
-    state, progress = restore(fields)
-    return type(abstract_state)(**state), progress
+  other = abstract_state.replace(
+    ema_params=abstract_state.params if abstract_state.ema_params is None
+    else None)
+  old_layout = {f.name: getattr(other, f.name)
+                for f in dataclasses.fields(other) if f.name != "ema_params"}
+  first = None
+  for target in (abstract_state, other, old_layout):
+    try:
+      state, progress = restore(target)
+    except Exception as e:  # noqa: BLE001 - orbax raises many kinds
+      first = first or e
+      continue
+    if isinstance(state, dict):
+      state = type(abstract_state)(**state)
+    return state, progress
+  raise first
+
+
+def _fit_average(state, abstract_state, where: str):
+  """`state` with the weights' average the run keeps: started at the
+  restored weights where the checkpoint has none, dropped where the run
+  keeps none."""
+  wants = abstract_state.ema_params is not None
+  if wants and state.ema_params is None:
+    logging.warning("%s has no weights' average: it starts at the restored "
+                    "weights", where)
+    return state.replace(ema_params=jax.tree.map(jnp.copy, state.params))
+  if not wants and state.ema_params is not None:
+    logging.warning("%s keeps a weights' average; this run (ema_decay 0) "
+                    "drops it", where)
+    return state.replace(ema_params=None)
+  return state
 
 
 class Checkpoints:
@@ -229,7 +250,7 @@ class Checkpoints:
       raise CheckpointError(
         f"checkpoint {where} is corrupt: its arrays do not match the digest "
         "saved with them; move it away or use another --workdir")
-    return state, progress
+    return _fit_average(state, abstract_state, where), progress
 
   def _read_json(self, manager, step: int, item: str, where: str) -> dict:
     try:

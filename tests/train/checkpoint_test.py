@@ -95,10 +95,14 @@ class CheckpointTest(absltest.TestCase):
     ckpts.close()
 
   def _restore(self, config=None):
+    """Restores into the shapes of a run of `config` (an average of the
+    weights where its ema_decay asks for one)."""
+    config = config or self.config
+    like = self.state.replace(ema_params=self.state.params
+                              if config.train.ema_decay > 0 else None)
     ckpts = checkpoint.Checkpoints(self.workdir, keep=2)
     try:
-      return ckpts.restore(_abstract(self.state, self.mesh),
-                           config or self.config)
+      return ckpts.restore(_abstract(like, self.mesh), config)
     finally:
       ckpts.close()
 
@@ -139,10 +143,23 @@ class CheckpointTest(absltest.TestCase):
     ckpts.close()
     restored, _ = self._restore(config)
     _assert_trees_equal(restored, self.state)
-    # A run that keeps no average cannot resume one that does.
-    with self.assertRaisesRegex(checkpoint.CheckpointError,
-                                "incompatible.*ema_decay"):
-      self._restore(self.config)
+    # A run that keeps no average resumes the weights and drops it.
+    restored, _ = self._restore(self.config)
+    self.assertIsNone(restored.ema_params)
+    _assert_trees_equal(restored, self.state.replace(ema_params=None))
+
+  def test_a_resumed_run_starts_its_average_at_the_restored_weights(self):
+    self._save()
+    config = config_lib.load_config(_TINY, {"train.ema_decay": 0.999})
+    restored, progress = self._restore(config)
+    _assert_trees_equal(restored,
+                        self.state.replace(ema_params=self.state.params))
+    self.assertEqual(progress, {"data": {"next_index": 5}})
+    # A copy, not the same buffers: a step that donates its input state
+    # could not hand over one buffer twice.
+    for a, b in zip(jax.tree.leaves(restored.ema_params),
+                    jax.tree.leaves(restored.params), strict=True):
+      self.assertIsNot(a, b)
 
   def test_configs_from_before_the_average_mean_none(self):
     stored = checkpoint.config_dict(self.config)
@@ -174,10 +191,11 @@ class CheckpointTest(absltest.TestCase):
     self.assertIsNone(restored.ema_params)
     _assert_trees_equal(restored, self.state)
     self.assertEqual(progress, {"data": {"next_index": 5}})
-    # A run that keeps an average cannot start one from such a checkpoint.
-    with self.assertRaisesRegex(checkpoint.CheckpointError,
-                                "incompatible.*ema_decay"):
-      self._restore(config_lib.load_config(_TINY, {"train.ema_decay": 0.9}))
+    # A run that keeps an average starts it from such a checkpoint too.
+    restored, _ = self._restore(
+      config_lib.load_config(_TINY, {"train.ema_decay": 0.9}))
+    _assert_trees_equal(restored,
+                        self.state.replace(ema_params=self.state.params))
 
   def _data_files(self, count):
     """The `count` largest array files of the saved state."""
