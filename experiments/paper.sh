@@ -4,7 +4,8 @@
 #   bash experiments/default_models.sh data    # the datasets, if not there
 #   bash experiments/paper.sh eval      # novel instances, both view sets, ~40 min
 #   bash experiments/paper.sh data_views  # new views of every object, ~18 min
-#   bash experiments/paper.sh eval_views  # novel views, both view sets, ~40 min
+#   UNIFORM_VIEWS=96 ALL_VIEWS=96 bash experiments/paper.sh eval_views
+#                                       # novel views, both view sets, ~40 min
 #   bash experiments/paper.sh tables    # docs/paper/tables.{md,json}
 #   bash experiments/paper.sh figures   # docs/paper/*.png
 #
@@ -32,8 +33,13 @@ OUT=${OUT:-docs/paper}
 SINGLE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 TCMALLOC=/usr/lib/x86_64-linux-gnu/libtcmalloc_minimal.so.4
 if [ -e "$TCMALLOC" ]; then export LD_PRELOAD="$TCMALLOC${LD_PRELOAD:+:$LD_PRELOAD}"; fi
-models=(--model=trinary --method=trinary --model=binary --method=gradient
-        --model=dropout --method=dropout --model=vae --method=vae)
+# The methods, as model:method pairs; METHODS="trinary:trinary" re-evaluates
+# one model after it changed (tables then take its folder before the old
+# one, paper_tables.py --eval NAME=NEW,OLD).
+models=()
+for pair in ${METHODS:-trinary:trinary binary:gradient dropout:dropout vae:vae}; do
+  models+=(--model="${pair%%:*}" --method="${pair##*:}")
+done
 
 # Both view sets of one protocol at once, one core each, into
 # $RUNS/paper/<name>_uniform and <name>_ours: evaluate NAME ARGS...

@@ -5,6 +5,12 @@
       --eval=instance_ours=runs/paper/instance_ours \
       --output=docs/paper/tables.md
 
+A NAME may take several folders of the same views, newest first
+(`--eval=instance_uniform=NEW,OLD`): each method's column comes from the
+first folder that has it, so one re-evaluated model updates its column.
+Intervals of folders written before `jaxsc evaluate` resampled objects are
+drawn again, resampling objects, from the folder's views.csv.
+
 Each `--eval NAME=FOLDER` is one `jaxsc evaluate` output whose columns are
 the four methods (named trinary, gradient, dropout, vae: `jaxsc evaluate`
 names a column after its method). NAME starts with the protocol, "view" or
@@ -24,7 +30,9 @@ simulator and is not reproduced.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import math
 import pathlib
 
 METHODS = ("trinary", "gradient", "dropout", "vae")
@@ -233,6 +241,12 @@ def _verdict(claim: dict) -> str:
   return text
 
 
+def _resampled(summary: dict) -> str:
+  """What the intervals resample: "objects" or "views"."""
+  return ("objects" if summary.get("bootstrap", {}).get("resampled")
+          == "objects" else "views")
+
+
 def table_markdown(name: str, summary: dict, figures: dict) -> str:
   """Our table, the paper's, and the claims for one evaluation."""
   protocol = name.split("_", 1)[0]
@@ -240,7 +254,8 @@ def table_markdown(name: str, summary: dict, figures: dict) -> str:
   lines = [f"### {name}", "",
            f"{info['protocol']} {info['split']}, {info['views']} views of "
            f"{info['dataset']}; {info['inputs']}; mesh {info['mesh grid']};"
-           f" Chamfer {info['chamfer']}.", "",
+           f" Chamfer {info['chamfer']}; 95 % bootstrap intervals "
+           f"resampling {_resampled(summary)}.", "",
            "| metric | " + " | ".join(METHODS) + " | paper: "
            + " / ".join(METHODS) + " |",
            "|---" * (len(METHODS) + 2) + "|"]
@@ -252,8 +267,8 @@ def table_markdown(name: str, summary: dict, figures: dict) -> str:
     lines.append(f"| {label} {arrow} | " + " | ".join(ours)
                  + f" | {theirs} |")
   columns = summary["columns"]
-  lines += ["", "Operating points: " + "; ".join(
-    f"{m} τ {columns[m]['threshold']:.3g}, τ_u "
+  lines += ["", "Models and operating points: " + "; ".join(
+    f"{m} {columns[m].get('model', '')} τ {columns[m]['threshold']:.3g}, τ_u "
     f"{columns[m]['uncertain_threshold']:.3g} ({columns[m]['operating_point']})"
     for m in METHODS if m in columns) + ".", ""]
   empty = "; ".join(
@@ -267,17 +282,81 @@ def table_markdown(name: str, summary: dict, figures: dict) -> str:
   return "\n".join(lines) + "\n"
 
 
-def load(folder: pathlib.Path) -> tuple[dict, dict]:
-  """`(summary, figures)` of one `jaxsc evaluate` folder; a method without
-  a column gets no figures (its cells read "-", its claims "not measured").
+# The `info` entries two folders must share to be one table's columns.
+_SAME_VIEWS = ("dataset", "protocol", "split", "views", "mesh grid",
+               "chamfer", "inputs")
 
-  Raises:
-    SystemExit: the folder lacks a summary.json.
+
+def _csv_rows(folder: pathlib.Path) -> dict[str, list[dict]]:
+  """`views.csv`'s rows per column: the object and the metric entries."""
+  out = {}
+  with open(folder / "views.csv", newline="") as f:
+    for row in csv.DictReader(f):
+      entry = {k: float(v) for k, v in row.items() if "/" in k and v != ""}
+      entry["object"] = int(row["object"]) if row.get("object") else None
+      out.setdefault(row["column"], []).append(entry)
+  return out
+
+
+def _by_object(folder: pathlib.Path, summary: dict) -> dict:
+  """`summary` with intervals that resample whole objects.
+
+  Evaluations written before `jaxsc evaluate` resampled objects hold
+  intervals over single views; they are drawn again from the folder's
+  views.csv (`views.view_intervals`, the same draws as `jaxsc evaluate`
+  now makes), so that columns of old and new folders compare alike.
   """
+  resampling = summary.get("bootstrap", {})
+  if (resampling.get("resampled") == "objects"
+      or not (folder / "views.csv").is_file()):
+    return summary
+  from jaxsc.evaluation import views
+
+  rows = _csv_rows(folder)
+  for name, column in summary["columns"].items():
+    drawn = views.view_intervals(rows[name], resampling.get("samples", 1000),
+                                 resampling.get("seed", 0))
+    column["intervals"] = {k: {"mean": _finite(v.mean), "lo": _finite(v.lo),
+                               "hi": _finite(v.hi), "views": v.views}
+                           for k, v in drawn.items()}
+  summary["bootstrap"] = {**resampling, "resampled": "objects"}
+  return summary
+
+
+def _finite(value: float) -> float | None:
+  return None if math.isnan(value) else float(value)
+
+
+def _read(folder: pathlib.Path) -> dict:
   path = folder / "summary.json"
   if not path.is_file():
     raise SystemExit(f"--eval: {path} does not exist (run jaxsc evaluate)")
-  summary = json.loads(path.read_text())
+  return _by_object(folder, json.loads(path.read_text()))
+
+
+def load(*folders: pathlib.Path) -> tuple[dict, dict]:
+  """`(summary, figures)` of one or more `jaxsc evaluate` folders of the
+  same views; a method without a column gets no figures (its cells read
+  "-", its claims "not measured").
+
+  A method's column comes from the first folder that has it, so a model
+  re-evaluated after it changed goes first and the others' columns are
+  taken from the older folder.
+
+  Raises:
+    SystemExit: a folder lacks a summary.json, or the folders evaluated
+      different views.
+  """
+  summary = _read(folders[0])
+  for folder in folders[1:]:
+    other = _read(folder)
+    differ = [k for k in _SAME_VIEWS
+              if other["info"].get(k) != summary["info"].get(k)]
+    if differ:
+      raise SystemExit(f"--eval: {folder} and {folders[0]} evaluated "
+                       f"different views ({', '.join(differ)} differ)")
+    for name, column in other["columns"].items():
+      summary["columns"].setdefault(name, column)
   columns = summary["columns"]
   figures = {m: {key: _figure(columns[m], key, scale)
                  for _, key, scale, _ in ROWS} if m in columns else {}
@@ -288,8 +367,10 @@ def load(folder: pathlib.Path) -> tuple[dict, dict]:
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--eval", action="append", required=True,
-                      help="NAME=FOLDER of a jaxsc evaluate output; NAME "
-                           "starts with view_ or instance_")
+                      help="NAME=FOLDER[,FOLDER...] of jaxsc evaluate "
+                           "outputs of the same views (a method's column "
+                           "from the first that has it); NAME starts with "
+                           "view_ or instance_")
   parser.add_argument("--output", required=True, help="markdown file")
   args = parser.parse_args()
   parts, data = [], {}
@@ -298,9 +379,13 @@ def main() -> None:
     if not sep or name.split("_", 1)[0] not in PAPER:
       raise SystemExit(f"--eval {item!r}: want NAME=FOLDER with NAME "
                        "starting view_ or instance_")
-    summary, figures = load(pathlib.Path(folder))
+    summary, figures = load(*(pathlib.Path(f) for f in folder.split(",")))
     parts.append(table_markdown(name, summary, figures))
-    data[name] = {"info": summary["info"], "figures": figures,
+    data[name] = {"info": summary["info"],
+                  "bootstrap": summary.get("bootstrap", {}),
+                  "models": {m: c.get("model")
+                             for m, c in summary["columns"].items()},
+                  "figures": figures,
                   "claims": claims(figures)}
   across = protocol_claims({name: d["figures"] for name, d in data.items()})
   if across:

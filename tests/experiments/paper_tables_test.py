@@ -101,3 +101,45 @@ def test_novel_instances_harder_than_novel_views(tables, tmp_path):
   uncertain = claims["novel instances are harder than novel views "
                      "(uncertain IoU of every method, uniform views)"]
   assert uncertain["holds"] is False and not uncertain["clear"]
+
+
+def _write(folder, summary, csv_rows=None):
+  folder.mkdir()
+  (folder / "summary.json").write_text(json.dumps(summary))
+  if csv_rows is not None:
+    keys = list(csv_rows[0])
+    lines = [",".join(keys)] + [",".join(str(r[k]) for k in keys)
+                                for r in csv_rows]
+    (folder / "views.csv").write_text("\n".join(lines) + "\n")
+  return folder
+
+
+def test_folders_merge_and_old_intervals_resample_objects(tables, tmp_path):
+  # The new folder re-evaluated two methods; the old one holds all four,
+  # with intervals over single views, and its views.csv.
+  new = _summary((0.70, 0.71, 0.0, 0.0), (0.20, 0.07, 0.0, 0.0))
+  for method in ("dropout", "vae"):
+    del new["columns"][method]
+  new["bootstrap"] = {"samples": 200, "seed": 0, "resampled": "objects"}
+  old = _summary((0.60, 0.61, 0.50, 0.55), (0.10, 0.05, 0.05, 0.04))
+  old["bootstrap"] = {"samples": 200, "seed": 0}
+  rows = [{"column": method, "object": view // 2,
+           "occupied/iou": 0.4 + 0.1 * view, "uncertain/iou": "nan"}
+          for method in ("trinary", "gradient", "dropout", "vae")
+          for view in range(4)]
+  summary, figures = tables.load(_write(tmp_path / "new", new),
+                                 _write(tmp_path / "old", old, rows))
+  # The new folder's columns win; the old one gives the other two.
+  assert figures["trinary"]["occupied/iou"]["mean"] == pytest.approx(70)
+  dropout = figures["dropout"]["occupied/iou"]
+  # Drawn again from views.csv: its mean, two objects of two views each.
+  assert dropout["mean"] == pytest.approx(55.0)
+  assert dropout["views"] == 4
+  assert 40 < dropout["lo"] < 55 < dropout["hi"] < 70
+  assert figures["dropout"]["uncertain/iou"] is None  # no defined view
+  text = tables.table_markdown("instance_x", summary, figures)
+  assert "resampling objects" in text
+  other = _summary((0.6,) * 4, (0.1,) * 4)
+  other["info"]["views"] = "9 of 10"
+  with pytest.raises(SystemExit, match="different views"):
+    tables.load(tmp_path / "new", _write(tmp_path / "other", other))
