@@ -89,14 +89,33 @@ def cell_pair(coarse, fine) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
-  """Linear interpolation of a lattice axis at finer lattice positions."""
+  """Linear interpolation of a lattice axis at finer lattice positions.
+
+  Positions on a coarse one (weight 0) are copied, the others computed as
+  `a + w (b - a)`: the same values bit for bit as that formula everywhere
+  (`multires_device` uses it), in about half the time.
+  """
   left, weight = axis_weights(coarse, fine)
-  shape = [1] * values.ndim
+  shape = list(values.shape)
   shape[axis] = len(fine)
-  weight = weight.reshape(shape).astype(values.dtype)
-  a = np.take(values, left, axis=axis)
-  b = np.take(values, left + 1, axis=axis)
-  return a + weight * (b - a)
+  out = np.empty(shape, values.dtype)
+
+  def along(index):
+    return (slice(None),) * axis + (index,)
+
+  exact = weight == 0
+  out[along(np.flatnonzero(exact))] = np.take(values, left[exact], axis=axis)
+  between = np.flatnonzero(~exact)
+  shape = [1] * values.ndim
+  shape[axis] = len(between)
+  w = weight[between].reshape(shape).astype(values.dtype)
+  a = np.take(values, left[between], axis=axis)
+  b = np.take(values, left[between] + 1, axis=axis)
+  b -= a
+  b *= w
+  b += a
+  out[along(between)] = b
+  return out
 
 
 def _upsample(values, coarse, fine) -> np.ndarray:

@@ -171,5 +171,26 @@ class MultiresTest(absltest.TestCase):
       multiresolution.evaluate_multires(self.fn, 0.0, dilation=-1)
 
 
+
+@pytest.mark.parametrize("stride", [8, 4, 2])
+def test_upsampling_is_the_linear_formula_bit_for_bit(stride):
+  # The lattices of a 128^3 grid (every stride-th index plus the last):
+  # copied where a fine position is a coarse one, `a + w (b - a)` between,
+  # exactly as the device path computes every position.
+  coarse = multiresolution.lattice_indices(128, stride)
+  fine = multiresolution.lattice_indices(128, stride // 2)
+  rng = np.random.default_rng(stride)
+  values = rng.standard_normal((2,) + (len(coarse),) * 3).astype(np.float32)
+  got = multiresolution._upsample(values, coarse, fine)
+  want = values
+  for axis in (1, 2, 3):
+    left, weight = multiresolution.axis_weights(coarse, fine)
+    shape = [1] * 4
+    shape[axis] = len(fine)
+    w = weight.reshape(shape).astype(np.float32)
+    a = np.take(want, left, axis=axis)
+    want = a + w * (np.take(want, left + 1, axis=axis) - a)
+  np.testing.assert_array_equal(got, want)
+
 if __name__ == "__main__":
   absltest.main()
