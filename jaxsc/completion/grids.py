@@ -142,12 +142,18 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
   clock = time.perf_counter()
   occupied = _host_refine(
     syncs.counted(lambda p: fields.occupied(params, state, p)),
-    fields.occupied_level, base[0], settings, padding, OCCUPIED_MARGIN)
+    fields.occupied_level, base[0], settings, padding, OCCUPIED_MARGIN,
+    row_fn=syncs.counted(_rows(
+      fields, state, reference, lambda s, r, p: fields.occupied(params, s,
+                                                                p))))
   timings["occupied_grid"] = time.perf_counter() - clock
   clock = time.perf_counter()
   uncertain = _host_refine(
     syncs.counted(lambda p: fields.uncertain(params, state, p, reference)),
-    fields.uncertain_level, base[1], settings, padding, 0.0)
+    fields.uncertain_level, base[1], settings, padding, 0.0,
+    row_fn=syncs.counted(_rows(
+      fields, state, reference, lambda s, r, p: fields.uncertain(params, s,
+                                                                 p, r))))
   timings["uncertain_grid"] = time.perf_counter() - clock
   timings["host_syncs"] = syncs.count
   return RegionGrids(fields=fields, state=state, reference=reference,
@@ -162,22 +168,34 @@ class _Syncs:
     self.count = count
 
   def counted(self, fn):
-    def call(points):
+    def call(*args):
       self.count += 1
-      return fn(points)
+      return fn(*args)
 
     return call
 
 
+def _rows(fields: methods.RegionFields, state, reference, field):
+  """`evaluate_multires`' `row_fn` of `field(state, reference, points)`:
+  each row of points evaluated for the view its row names."""
+  def call(points, views):
+    selected, selected_reference = fields.select(state, reference,
+                                                 jnp.asarray(views))
+    return field(selected, selected_reference, points)
+
+  return call
+
+
 def _host_refine(fn, level: float, base_values, settings: Settings,
-                 padding: float, margin: float) -> np.ndarray:
-  """`(b, r, r, r)` host-side multiresolution values of one field."""
+                 padding: float, margin: float, row_fn=None) -> np.ndarray:
+  """`(b, r, r, r)` host-side multiresolution values of one field; with
+  `row_fn` (`_rows`) a batch's rows are packed, not padded."""
   return multiresolution.evaluate_multires(
     fn, level, resolution=settings.resolution,
     base_resolution=base_resolution(settings.resolution, True),
     padding=padding, chunk_size=CHUNK_SIZE,
     batch_size=int(base_values.shape[0]), margin=margin,
-    base_values=base_values).values
+    base_values=base_values, row_fn=row_fn).values
 
 
 @functools.lru_cache(maxsize=16)

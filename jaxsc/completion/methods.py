@@ -70,6 +70,7 @@ class _Parts:
   statistic: Callable | None
   outputs: Callable       # (params, state, points) -> rule inputs
   occupied_of: Callable   # outputs -> (b, c) occupied field
+  batch_axis: int = 0     # the views' axis of every leaf of the state
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,6 +154,11 @@ class RegionFields:
     both: `(params, state, points, reference) -> (occupied, uncertain)`,
       the two fields from one call of `outputs`, for dense grids where both
       are wanted at every point.
+    select: `(state, reference, views) -> (state, reference)`: the state
+      and `(r, 1)` reference of the `(r,)` int32 `views` of a batch, so
+      that row `k` of the other functions' points is evaluated for view
+      `views[k]` (`r` = the batch size: the programs compiled for the
+      batch run unchanged).
   """
 
   prepare: Callable
@@ -163,6 +169,7 @@ class RegionFields:
   uncertain_level: float
   outputs: Callable
   both: Callable
+  select: Callable
 
 
 def region_fields(functions: OccupancyFunctions, method: str, tau: float,
@@ -200,7 +207,19 @@ def region_fields(functions: OccupancyFunctions, method: str, tau: float,
     prepare=parts.prepare, occupied=parts.occupied,
     uncertain=jax.jit(uncertain), statistic=parts.statistic,
     occupied_level=levels[0], uncertain_level=levels[1],
-    outputs=jitted_outputs, both=jax.jit(both))
+    outputs=jitted_outputs, both=jax.jit(both),
+    select=_selector(parts.batch_axis))
+
+
+@functools.lru_cache(maxsize=2)
+def _selector(batch_axis: int) -> Callable:
+  """`RegionFields.select` for states whose views lie on `batch_axis`."""
+  def select(state, reference, views):
+    return (jax.tree.map(lambda x: jnp.take(x, views, axis=batch_axis),
+                         state),
+            jnp.take(reference, views, axis=0))
+
+  return jax.jit(select)
 
 
 @functools.lru_cache(maxsize=32)
@@ -310,7 +329,8 @@ def _sampled_parts(functions, num_samples, gradient_of) -> _Parts:
   def statistic(params, fields, points):
     return moments(params, fields, points)[1]
 
-  return _Parts(prepare, occupied, statistic, moments, occupied_of)
+  return _Parts(prepare, occupied, statistic, moments, occupied_of,
+                batch_axis=1)
 
 
 def _variance_uncertain(tau, tau_u, level):

@@ -171,6 +171,49 @@ def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
     [out[row, :count] for row, count in enumerate(counts)])
 
 
+def _evaluate_packed(row_fn, grid, todo, lattice, values,
+                     chunk_size) -> None:
+  """`_evaluate_points` for a batch through `row_fn`: each shape's points
+  in rows of `chunk_size` (its last row padded by repeating its last
+  point), `b` rows per call whatever shape each row belongs to, instead of
+  every shape padded to the one with the most points."""
+  b, n = todo.shape[0], len(lattice)
+  flat = todo.reshape(b, -1)
+  counts = flat.sum(axis=1)
+  if not counts.any():
+    return
+  segments, owners = [], []
+  for shape, mask in enumerate(flat):
+    index = np.flatnonzero(mask)
+    if not index.size:
+      continue
+    rows = -(-index.size // chunk_size)
+    index = np.resize(index, rows * chunk_size)
+    index[counts[shape]:] = index[counts[shape] - 1]
+    ijk = lattice[np.stack(np.unravel_index(index, (n, n, n)), axis=-1)]
+    segments.append(grid.index_to_points(ijk).astype(np.float32)
+                    .reshape(rows, chunk_size, 3))
+    owners += [shape] * rows
+  points = np.concatenate(segments)
+  owners = np.asarray(owners, np.int32)
+  total = len(points)
+  # Whole calls of `b` rows: the last call repeats the last row.
+  calls = -(-total // b)
+  keep = np.minimum(np.arange(calls * b), total - 1)
+  points, owners = points[keep], owners[keep]
+  # Every call is dispatched before the first result is read back.
+  pending = [row_fn(points[k:k + b], owners[k:k + b])
+             for k in range(0, calls * b, b)]
+  out = np.concatenate([np.asarray(r, np.float32).reshape(b, chunk_size)
+                        for r in pending])[:total]
+  # Rows are shape by shape, each in its flatnonzero order, as `todo`'s
+  # boolean index walks them.
+  starts = np.cumsum([0] + [-(-int(c) // chunk_size) for c in counts if c])
+  values[todo] = np.concatenate(
+    [out[start:stop].reshape(-1)[:count] for start, stop, count in
+     zip(starts[:-1], starts[1:], counts[counts > 0], strict=True)])
+
+
 def check_levels(resolution: int, base_resolution: int) -> int:
   """Validates the resolutions; returns the stride of the base level."""
   for name, value in (("resolution", resolution),
@@ -212,8 +255,8 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
                       chunk_size: int = 16384,
                       batch_size: int | None = None,
                       dilation: int = 1, margin: float = 0.0,
-                      base_values: np.ndarray | None = None
-                      ) -> MultiresGrid:
+                      base_values: np.ndarray | None = None,
+                      row_fn: Callable | None = None) -> MultiresGrid:
   """Evaluates a scalar field on the fine grid, densely only near a level.
 
   Args:
@@ -234,6 +277,11 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
       than a coarse cell shows only as corners just below the level.
     base_values: `fn` at `base_points(...)`, `(n, n, n)` (or `(b, n, n, n)`
       with `batch_size`), if already computed; else `fn` evaluates them.
+    row_fn: with `batch_size` > 1, optionally the same field as
+      `(points (b, c, 3), shapes (b,) int32) -> (b, c)`, row `k` evaluated
+      for shape `shapes[k]` (`c = chunk_size`). The finer levels then pack
+      each shape's points into whole rows instead of padding every shape
+      to the one with the most points; the values are `fn`'s.
 
   Returns:
     A `MultiresGrid` on the `VoxelGrid(resolution, padding)` centres.
@@ -274,8 +322,11 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
     values = _upsample(values, lattice, fine)
     evaluated = _embed(evaluated, lattice, fine)
     todo = _covered(opened, lattice, fine) & ~evaluated
-    _evaluate_points(fn, grid, todo, fine, values, chunk_size,
-                     batch_size is not None)
+    if row_fn is not None and b > 1:
+      _evaluate_packed(row_fn, grid, todo, fine, values, chunk_size)
+    else:
+      _evaluate_points(fn, grid, todo, fine, values, chunk_size,
+                       batch_size is not None)
     evaluated |= todo
     lattice = fine
   if batch_size is None:

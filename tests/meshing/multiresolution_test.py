@@ -192,5 +192,35 @@ def test_upsampling_is_the_linear_formula_bit_for_bit(stride):
     want = a + w * (np.take(want, left + 1, axis=axis) - a)
   np.testing.assert_array_equal(got, want)
 
+
+def test_packed_rows_give_the_padded_batchs_values():
+  # Three spheres of different sizes, so that the shapes refine very
+  # different numbers of points; one shape's rows per call or several.
+  radii = np.array([0.2, 0.45, 0.7], np.float32)
+
+  def fn(points):  # (b, c, 3) -> (b, c)
+    return 10.0 * (radii[:, None] - np.linalg.norm(points, axis=-1))
+
+  calls = []
+
+  def row_fn(points, shapes):
+    calls.append(np.asarray(shapes))
+    return 10.0 * (radii[shapes][:, None] - np.linalg.norm(points, axis=-1))
+
+  for chunk_size in (512, 4096):
+    padded = multiresolution.evaluate_multires(
+      fn, 0.0, resolution=64, base_resolution=16, padding=0.1,
+      chunk_size=chunk_size, batch_size=3)
+    calls.clear()
+    packed = multiresolution.evaluate_multires(
+      fn, 0.0, resolution=64, base_resolution=16, padding=0.1,
+      chunk_size=chunk_size, batch_size=3, row_fn=row_fn)
+    np.testing.assert_array_equal(packed.values, padded.values)
+    np.testing.assert_array_equal(packed.evaluated, padded.evaluated)
+    # Rows of one call mix shapes; the largest sphere fills most rows.
+    assert all(len(c) == 3 for c in calls)
+    owners = np.concatenate(calls)
+    assert np.bincount(owners, minlength=3)[2] > np.bincount(owners)[0]
+
 if __name__ == "__main__":
   absltest.main()
