@@ -114,36 +114,57 @@ def _await_tmp_cleanup(manager: ocp.CheckpointManager) -> None:
     wait()
 
 
+def _saved_average(manager, step: int) -> str | None:
+  """How a step's state holds the weights' average, from orbax's tree
+  metadata (`state/_METADATA`): "kept", "none" (the field, empty), "absent"
+  (checkpoints from before `TrainState` had it), or None if unreadable."""
+  path = os.path.join(str(manager.directory), str(step), "state",
+                      "_METADATA")
+  try:
+    with open(path) as f:
+      keys = json.load(f)["tree_metadata"]
+  except (OSError, ValueError, KeyError, TypeError):
+    return None
+  fields = [k for k in keys if k.startswith("('ema_params',")]
+  if not fields:
+    return "absent"
+  return "none" if fields == ["('ema_params',)"] else "kept"
+
+
 def _restore_items(manager, step: int, abstract_state) -> tuple[Any, dict]:
   """The state of one step as it was saved, and its progress.
 
-  orbax refuses a target whose tree differs from the files', so the target
-  is the run's state, then the same with or without the weights' average
-  (a run that starts or stops one), then the fields without `ema_params`
-  (checkpoints written before `TrainState` had the field); the first that
-  fits is restored. `Checkpoints.restore` adapts the average afterwards.
+  orbax refuses a target whose tree differs from the files', so the
+  target is the run's state with the saved step's kind of weights'
+  average: kept, none (a run that starts or stops one), or no field at all
+  (checkpoints written before `TrainState` had it). Where the metadata
+  does not say, each is tried in turn. `Checkpoints.restore` adapts the
+  average afterwards.
   """
   def restore(target):
     restored = manager.restore(step, args=ocp.args.Composite(
       state=ocp.args.StandardRestore(target),
       progress=ocp.args.JsonRestore()))
-    return restored["state"], dict(restored["progress"])
-
-  other = abstract_state.replace(
-    ema_params=abstract_state.params if abstract_state.ema_params is None
-    else None)
-  old_layout = {f.name: getattr(other, f.name)
-                for f in dataclasses.fields(other) if f.name != "ema_params"}
-  first = None
-  for target in (abstract_state, other, old_layout):
-    try:
-      state, progress = restore(target)
-    except Exception as e:  # noqa: BLE001 - orbax raises many kinds
-      first = first or e
-      continue
+    state, progress = restored["state"], dict(restored["progress"])
     if isinstance(state, dict):
       state = type(abstract_state)(**state)
     return state, progress
+
+  targets = {
+    "kept": abstract_state.replace(ema_params=abstract_state.params),
+    "none": abstract_state.replace(ema_params=None),
+    "absent": {f.name: getattr(abstract_state, f.name)
+               for f in dataclasses.fields(abstract_state)
+               if f.name != "ema_params"}}
+  saved = _saved_average(manager, step)
+  if saved is not None:
+    return restore(targets[saved])
+  first = None
+  for target in targets.values():
+    try:
+      return restore(target)
+    except Exception as e:  # noqa: BLE001 - orbax raises many kinds
+      first = first or e
   raise first
 
 
