@@ -140,20 +140,15 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
   syncs.count += 1
   timings["base_grid"] = time.perf_counter() - clock
   clock = time.perf_counter()
+  occupied_at, uncertain_at = _fields_at(params, fields)
   occupied = _host_refine(
-    syncs.counted(lambda p: fields.occupied(params, state, p)),
-    fields.occupied_level, base[0], settings, padding, OCCUPIED_MARGIN,
-    row_fn=syncs.counted(_rows(
-      fields, state, reference, lambda s, r, p: fields.occupied(params, s,
-                                                                p))))
+    occupied_at, encoded, fields.occupied_level, base[0], settings, padding,
+    OCCUPIED_MARGIN, syncs, pack=True)
   timings["occupied_grid"] = time.perf_counter() - clock
   clock = time.perf_counter()
   uncertain = _host_refine(
-    syncs.counted(lambda p: fields.uncertain(params, state, p, reference)),
-    fields.uncertain_level, base[1], settings, padding, 0.0,
-    row_fn=syncs.counted(_rows(
-      fields, state, reference, lambda s, r, p: fields.uncertain(params, s,
-                                                                 p, r))))
+    uncertain_at, encoded, fields.uncertain_level, base[1], settings,
+    padding, 0.0, syncs, pack=True)
   timings["uncertain_grid"] = time.perf_counter() - clock
   timings["host_syncs"] = syncs.count
   return RegionGrids(fields=fields, state=state, reference=reference,
@@ -175,27 +170,41 @@ class _Syncs:
     return call
 
 
-def _rows(fields: methods.RegionFields, state, reference, field):
-  """`evaluate_multires`' `row_fn` of `field(state, reference, points)`:
-  each row of points evaluated for the view its row names."""
-  def call(points, views):
-    selected, selected_reference = fields.select(state, reference,
-                                                 jnp.asarray(views))
+def _fields_at(params, fields: methods.RegionFields):
+  """The occupied and the uncertain field as `(state, reference, points)
+  -> (b, c)`, for any batch's (or selected rows') state and reference."""
+  def occupied(state, reference, points):
+    del reference
+    return fields.occupied(params, state, points)
+
+  def uncertain(state, reference, points):
+    return fields.uncertain(params, state, points, reference)
+
+  return occupied, uncertain
+
+
+def _host_refine(field, encoded: EncodedViews, level: float, base_values,
+                 settings: Settings, padding: float, margin: float,
+                 syncs: _Syncs, *, pack: bool) -> np.ndarray:
+  """`(b, r, r, r)` host-side multiresolution values of one field
+  (`_fields_at`) of the encoded views; with `pack`, a batch's points fill
+  whole rows, each evaluated for the view `RegionFields.select` picks,
+  instead of every view being padded to the widest."""
+  state, reference = encoded.state, encoded.reference
+
+  def rows(points, views):
+    selected, selected_reference = encoded.fields.select(
+      state, reference, jnp.asarray(views))
     return field(selected, selected_reference, points)
 
-  return call
-
-
-def _host_refine(fn, level: float, base_values, settings: Settings,
-                 padding: float, margin: float, row_fn=None) -> np.ndarray:
-  """`(b, r, r, r)` host-side multiresolution values of one field; with
-  `row_fn` (`_rows`) a batch's rows are packed, not padded."""
   return multiresolution.evaluate_multires(
-    fn, level, resolution=settings.resolution,
+    syncs.counted(lambda p: field(state, reference, p)), level,
+    resolution=settings.resolution,
     base_resolution=base_resolution(settings.resolution, True),
     padding=padding, chunk_size=CHUNK_SIZE,
     batch_size=int(base_values.shape[0]), margin=margin,
-    base_values=base_values, row_fn=row_fn).values
+    base_values=base_values,
+    row_fn=syncs.counted(rows) if pack else None).values
 
 
 @functools.lru_cache(maxsize=16)
@@ -239,17 +248,16 @@ def _device_grids(params, encoded: EncodedViews, settings: Settings,
     params, state, jnp.asarray(reference), base))
   syncs.count += 1
   grids, fallbacks = [], 0
-  for name, counts, base, fn, level, margin in (
-      ("occupied", out["counts"][0], out["base"][0],
-       lambda p: fields.occupied(params, state, p), fields.occupied_level,
-       OCCUPIED_MARGIN),
-      ("uncertain", out["counts"][1], out["base"][1],
-       lambda p: fields.uncertain(params, state, p, reference),
+  occupied_at, uncertain_at = _fields_at(params, fields)
+  for name, counts, base, field, level, margin in (
+      ("occupied", out["counts"][0], out["base"][0], occupied_at,
+       fields.occupied_level, OCCUPIED_MARGIN),
+      ("uncertain", out["counts"][1], out["base"][1], uncertain_at,
        fields.uncertain_level, 0.0)):
     if multires_device.overflowed(counts, plan):
       fallbacks += 1
-      grids.append(_host_refine(syncs.counted(fn), level, base, settings,
-                                padding, margin))
+      grids.append(_host_refine(field, encoded, level, base, settings,
+                                padding, margin, syncs, pack=False))
     else:
       grids.append(out[name])
   timings["grids"] = time.perf_counter() - clock

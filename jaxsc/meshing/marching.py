@@ -60,17 +60,17 @@ def transform_mesh(mesh: trimesh.Trimesh, affine) -> trimesh.Trimesh:
   return trimesh.Trimesh(vertices, faces, process=False)
 
 
-def _crop_to_region(values: np.ndarray, level: float
+def _crop_to_region(values: np.ndarray, inside: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
   """The region's bounding box plus one voxel, and its `(3,)` origin.
 
-  Every cell with a corner at or above `level` lies inside it, and the
-  voxels outside are below `level` like the padding, so marching cubes on
-  the crop gives the full grid's triangles, in the same order (vertices
-  to float32 rounding). A completed mug's occupied region at 128^3 is
-  meshed in a quarter of the time (13 against 51 ms here).
+  `inside` is `values >= level`, not all False. Every cell with a corner
+  at or above the level lies inside the box, and the voxels outside are
+  below it like the padding, so marching cubes on the crop gives the full
+  grid's triangles, in the same order (vertices to float32 rounding). A
+  completed mug's occupied region at 128^3 is meshed in a quarter of the
+  time (13 against 51 ms here).
   """
-  inside = values >= level
   lo, hi = [], []
   for axis in range(3):
     hit = np.flatnonzero(inside.any(axis=tuple(a for a in range(3)
@@ -98,11 +98,12 @@ def extract_mesh(values, level: float = 0.0, *, padding: float = 1.5,
   """
   values = _check_values(values, level)
   grid = VoxelGrid(values.shape[0], padding)
-  if not (values >= level).any():
+  inside = values >= level
+  if not inside.any():
     mesh = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
                            process=False)
   else:
-    crop, origin = _crop_to_region(values, level)
+    crop, origin = _crop_to_region(values, inside)
     padded = np.pad(crop, 1, constant_values=PAD_VALUE)
     # "ascent": values increase into the region, so skimage winds faces
     # with normals pointing down the gradient, out of the region.

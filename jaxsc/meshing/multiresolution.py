@@ -142,6 +142,13 @@ def _covered(opened, coarse, fine) -> np.ndarray:
   return opened
 
 
+def _lattice_points(grid, lattice, index) -> np.ndarray:
+  """`(k, 3)` float32 points of flat indices into the `n^3` lattice."""
+  n = len(lattice)
+  ijk = lattice[np.stack(np.unravel_index(index, (n, n, n)), axis=-1)]
+  return grid.index_to_points(ijk).astype(np.float32)
+
+
 def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
                      batched) -> None:
   """Evaluates `fn` where `todo` and writes the results into `values`."""
@@ -150,15 +157,13 @@ def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
   width = int(counts.max())
   if width == 0:
     return
-  n = len(lattice)
   rows = []
   for mask in flat:
     index = np.flatnonzero(mask)
     # Rows shorter than the widest repeat their last point (any point when
     # empty); the extra values are computed and dropped.
     index = np.resize(index, width) if index.size else np.zeros(width, int)
-    ijk = lattice[np.stack(np.unravel_index(index, (n, n, n)), axis=-1)]
-    rows.append(grid.index_to_points(ijk).astype(np.float32))
+    rows.append(_lattice_points(grid, lattice, index))
   points = np.stack(rows)
   out = chunks.query_in_chunks(fn, points if batched else points[0],
                                chunk_size)
@@ -177,12 +182,12 @@ def _evaluate_packed(row_fn, grid, todo, lattice, values,
   in rows of `chunk_size` (its last row padded by repeating its last
   point), `b` rows per call whatever shape each row belongs to, instead of
   every shape padded to the one with the most points."""
-  b, n = todo.shape[0], len(lattice)
+  b = todo.shape[0]
   flat = todo.reshape(b, -1)
   counts = flat.sum(axis=1)
   if not counts.any():
     return
-  segments, owners = [], []
+  segments, owners, spans = [], [], []
   for shape, mask in enumerate(flat):
     index = np.flatnonzero(mask)
     if not index.size:
@@ -190,10 +195,10 @@ def _evaluate_packed(row_fn, grid, todo, lattice, values,
     rows = -(-index.size // chunk_size)
     index = np.resize(index, rows * chunk_size)
     index[counts[shape]:] = index[counts[shape] - 1]
-    ijk = lattice[np.stack(np.unravel_index(index, (n, n, n)), axis=-1)]
-    segments.append(grid.index_to_points(ijk).astype(np.float32)
+    segments.append(_lattice_points(grid, lattice, index)
                     .reshape(rows, chunk_size, 3))
     owners += [shape] * rows
+    spans.append((len(owners) - rows, len(owners), int(counts[shape])))
   points = np.concatenate(segments)
   owners = np.asarray(owners, np.int32)
   total = len(points)
@@ -208,10 +213,8 @@ def _evaluate_packed(row_fn, grid, todo, lattice, values,
                         for r in pending])[:total]
   # Rows are shape by shape, each in its flatnonzero order, as `todo`'s
   # boolean index walks them.
-  starts = np.cumsum([0] + [-(-int(c) // chunk_size) for c in counts if c])
   values[todo] = np.concatenate(
-    [out[start:stop].reshape(-1)[:count] for start, stop, count in
-     zip(starts[:-1], starts[1:], counts[counts > 0], strict=True)])
+    [out[start:stop].reshape(-1)[:count] for start, stop, count in spans])
 
 
 def check_levels(resolution: int, base_resolution: int) -> int:
