@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import pathlib
 
 METHODS = ("trinary", "gradient", "dropout", "vae")
@@ -310,21 +309,14 @@ def _by_object(folder: pathlib.Path, summary: dict) -> dict:
   if (resampling.get("resampled") == "objects"
       or not (folder / "views.csv").is_file()):
     return summary
-  from jaxsc.evaluation import views
+  from jaxsc.evaluation import report, views
 
   rows = _csv_rows(folder)
   for name, column in summary["columns"].items():
-    drawn = views.view_intervals(rows[name], resampling.get("samples", 1000),
-                                 resampling.get("seed", 0))
-    column["intervals"] = {k: {"mean": _finite(v.mean), "lo": _finite(v.lo),
-                               "hi": _finite(v.hi), "views": v.views}
-                           for k, v in drawn.items()}
+    column["intervals"] = report.intervals_json(views.view_intervals(
+      rows[name], resampling.get("samples", 1000), resampling.get("seed", 0)))
   summary["bootstrap"] = {**resampling, "resampled": "objects"}
   return summary
-
-
-def _finite(value: float) -> float | None:
-  return None if math.isnan(value) else float(value)
 
 
 def _read(folder: pathlib.Path) -> dict:

@@ -254,6 +254,14 @@ def summary_markdown(means: Mapping[str, Mapping[str, float]],
   return "\n".join(lines)
 
 
+def intervals_json(intervals: Mapping[str, bootstrap.Interval]) -> dict:
+  """`{key: {"mean", "lo", "hi", "views"}}` of one column's intervals, NaN
+  as None: `summary.json`'s `intervals`."""
+  return {k: {"mean": finite_or_none(v.mean), "lo": finite_or_none(v.lo),
+              "hi": finite_or_none(v.hi), "views": v.views}
+          for k, v in intervals.items()}
+
+
 def summary_json(means: Mapping[str, Mapping[str, float]],
                  columns: Mapping[str, Mapping], info: Mapping,
                  intervals: Mapping[str, Mapping[str, bootstrap.Interval]]
@@ -275,10 +283,7 @@ def summary_json(means: Mapping[str, Mapping[str, float]],
     entry = {**column, "metrics": {k: finite_or_none(v) for k, v in
                                    means[name].items()}}
     if intervals is not None:
-      entry["intervals"] = {
-        k: {"mean": finite_or_none(v.mean), "lo": finite_or_none(v.lo),
-            "hi": finite_or_none(v.hi), "views": v.views}
-        for k, v in intervals[name].items()}
+      entry["intervals"] = intervals_json(intervals[name])
     if empty is not None:
       entry["empty_predictions"] = dict(empty[name])
     data["columns"][name] = entry
