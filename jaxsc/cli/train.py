@@ -185,6 +185,9 @@ def main(argv: list[str]) -> int:
   except (checkpoint.CheckpointError, loop.NonFiniteLossError) as err:
     print(f"error: {err}", file=sys.stderr)
     return 1
+  except config_lib.ConfigError as err:
+    # What only the built run can check: the devices, the files it names.
+    raise app.UsageError(f"bad config: {err}") from None
   return 0
 
 

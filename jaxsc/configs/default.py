@@ -95,6 +95,11 @@ def get_config(arg=None):
   config.train.log_every = 50        # steps between train-metric logs
   config.train.checkpoint_every = 1000
   config.train.keep_checkpoints = 2  # latest ones kept for resuming
+  # Start from a trained model instead of random weights: a committed
+  # model's name ("trinary", "binary", ...) or an exported `.npz` (a run's
+  # model_best.npz). Its model config must be `config.model`'s. Only a new
+  # run reads it; a resumed run continues from its checkpoint.
+  config.train.init_from = ""
   # Pretrained box flow (realnvp.py's model_best.npz), for the VAE only.
   config.train.flow_params = ""
   # Largest shift of each box corner coordinate when pretraining the flow

@@ -210,8 +210,23 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
              "model_best.npz")
     _require(os.path.isfile(t.flow_params), f"config.train.flow_params "
              f"{t.flow_params!r} does not exist")
+  if t.init_from:
+    init_model_path(config)
   if d.source == "views":
     _check_dataset(d.directory)
+
+
+def init_model_path(config) -> str:
+  """The file `config.train.init_from` names: a committed model's or the
+  path itself; ConfigError if there is none."""
+  # Imported here: the committed models' table lives with inference.
+  from jaxsc.completion import model as completion_model
+  from jaxsc.io.errors import InputError
+
+  try:
+    return str(completion_model.model_path(config.train.init_from))
+  except InputError as e:
+    raise ConfigError(f"config.train.init_from: {e}") from None
 
 
 def _check_dataset(directory: str) -> None:

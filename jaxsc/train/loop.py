@@ -115,12 +115,62 @@ def _initial_state(config, tx, mesh) -> state.TrainState:
   jax.config.update("jax_disable_most_optimizations", True)
   try:
     model = factory.make_model(config.model, rngs=nnx.Rngs(config.seed))
+    if config.train.init_from:
+      _load_trained(config, model)
     _, params, model_state = state.split_model(model)
     init = state.create_train_state(params, model_state, tx,
                                     ema=_keeps_ema(config))
   finally:
     jax.config.update("jax_disable_most_optimizations", was_disabled)
   return parallel.replicate(init, mesh)
+
+
+def _load_trained(config, model: nnx.Module) -> None:
+  """Gives a freshly built `model` the trained parameters (and batch
+  statistics) of `config.train.init_from`, after checking that the file's
+  model is the one `config.model` describes."""
+  path = config_lib.init_model_path(config)
+  try:
+    trained, trained_config = params_io.load_model(path)
+  except ValueError as err:
+    raise config_lib.ConfigError(f"config.train.init_from: {err}") from None
+  run_config = checkpoint.config_dict(config.model)
+  # Layer sizes may be spelt in part (defaults left out); the arrays'
+  # shapes compare them below.
+  differing = [
+    f"--config.model.{key}={trained_config.get(key)} (the run has "
+    f"{run_config.get(key)!r})"
+    for key in sorted(set(run_config) | set(trained_config))
+    if key != "sizes" and run_config.get(key) != trained_config.get(key)]
+  if differing:
+    raise config_lib.ConfigError(
+      f"config.train.init_from {path}: the file holds another model; to "
+      f"fine-tune it pass {', '.join(differing)}")
+  kinds = (nnx.Param, nnx.BatchStat)
+  fresh = _shapes(nnx.state(model, *kinds))
+  loaded = _shapes(nnx.state(trained, *kinds))
+  if fresh != loaded:
+    name = next(k for k in sorted(set(fresh) | set(loaded))
+                if fresh.get(k) != loaded.get(k))
+    raise config_lib.ConfigError(
+      f"config.train.init_from {path}: its {name} is "
+      f"{loaded.get(name, 'absent')}, config.model's is "
+      f"{fresh.get(name, 'absent')}; the file's model config is "
+      f"{trained_config}")
+  nnx.update(model, *nnx.state(trained, *kinds))
+  logging.warning("initialised from the trained model %s", path)
+
+
+def _shapes(states) -> dict[str, tuple]:
+  """`{"decoder/fc_out/kernel": shape}` of every array of some states."""
+  shapes = {}
+  for one in states:
+    for path, leaf in jax.tree_util.tree_flatten_with_path(
+        nnx.to_pure_dict(one))[0]:
+      name = "/".join(str(getattr(k, "key", getattr(k, "idx", k)))
+                      for k in path)
+      shapes[name] = tuple(np.shape(leaf))
+  return shapes
 
 
 def _keeps_ema(config) -> bool:
@@ -141,7 +191,8 @@ def load_flow(config) -> nnx.Module | None:
 
 def _restore_or_init(ckpts, abstract, config, tx, mesh, iterator):
   """Resume order: (1) the workdir's newest checkpoint, refused if corrupt
-  or from another config; (2) a fresh state from `config.seed`."""
+  or from another config; (2) a fresh state from `config.seed` (with
+  `config.train.init_from`'s trained weights)."""
   if ckpts.latest_step() is not None:
     restored, saved = ckpts.restore(abstract, config)
     progress = Progress(**saved)

@@ -131,6 +131,17 @@ def test_train_config_errors(args, problem, tmp_path, capsys):
   assert not workdir.exists()
 
 
+def test_train_from_a_model_of_another_architecture_is_a_usage_error(
+    tmp_path, capsys):
+  workdir = tmp_path / "run"
+  assert _run("train", "--config=tiny", "--config.train.init_from=trinary",
+              f"--workdir={workdir}") == 2
+  line = _one_usage_line("train", capsys.readouterr().err)
+  assert "trinary.npz: the file holds another model" in line
+  assert "--config.model.num_classes=3 (the run has 1)" in line
+  assert not (workdir / "config.json").exists()
+
+
 def test_train_overrides_are_typed_by_the_config():
   config = config_lib.build_config("tiny")
   texts = {"train.num_steps": "7", "train.learning_rate": "1e-3",

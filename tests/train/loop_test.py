@@ -11,8 +11,8 @@ import numpy as np
 from absl.testing import absltest
 from flax import nnx
 
-from jaxsc.models import occupancy, params_io
-from jaxsc.train import checkpoint, inputs, logs, loop
+from jaxsc.models import factory, occupancy, params_io
+from jaxsc.train import checkpoint, inputs, logs, loop, parallel, state
 from jaxsc.train import config as config_lib
 
 _TINY = os.path.join(config_lib.CONFIG_DIR, "tiny.py")
@@ -139,6 +139,57 @@ class LoopTest(absltest.TestCase):
     val = [r["step"] for r in logs.read_metrics(workdir)
            if r["split"] == "val"]
     self.assertEqual(val, [3, 6])
+
+  def test_a_new_run_starts_from_the_trained_model_it_names(self):
+    self._fast_compile()
+    source = self._workdir()
+    loop.train_and_evaluate(
+      config_lib.load_config(_TINY, {**_SHORT, "train.num_steps": 2}),
+      source)
+    trained_path = os.path.join(source, loop.LAST_EXPORT)
+    trained, _ = params_io.load_model(trained_path)
+    want = jax.tree.leaves(nnx.state(trained, nnx.Param))
+    # Another seed: without init_from the weights would differ.
+    config = config_lib.load_config(_TINY, {
+      **_SHORT, "seed": 5, "train.ema_decay": 0.9,
+      "train.init_from": trained_path})
+    fresh = loop._initial_state(config, state.make_optimizer(config.train),
+                                parallel.make_mesh(1))
+    self.assertEqual(int(fresh.step), 0)
+    for tree in (fresh.params, fresh.ema_params):
+      for got, expected in zip(jax.tree.leaves(jax.device_get(tree)), want,
+                               strict=True):
+        np.testing.assert_array_equal(got, expected)
+    unseeded = loop._initial_state(
+      config_lib.load_config(_TINY, {**_SHORT, "seed": 5}),
+      state.make_optimizer(config.train), parallel.make_mesh(1))
+    self.assertFalse(np.array_equal(jax.tree.leaves(unseeded.params)[0],
+                                    want[0]))
+
+  def test_init_from_refuses_a_file_of_another_model(self):
+    self._fast_compile()
+    source = self._workdir()
+    path = os.path.join(source, "model.npz")
+    config = config_lib.load_config(_TINY, {**_SHORT})
+    model = factory.make_model(config.model, rngs=nnx.Rngs(0))
+    params_io.save_params(path, config.model, nnx.state(model))
+    tx = state.make_optimizer(config.train)
+    mesh = parallel.make_mesh(1)
+    trinary = config_lib.load_config(_TINY + ":trinary=true", {
+      **_SHORT, "train.init_from": path})
+    with self.assertRaisesRegex(config_lib.ConfigError,
+                                r"model.npz.*--config\.model\.num_classes=1"):
+      loop._initial_state(trinary, tx, mesh)
+    wider = config_lib.load_config(_TINY, {
+      **_SHORT, "model.sizes.num_blocks": 2, "train.init_from": path})
+    with self.assertRaisesRegex(
+        config_lib.ConfigError,
+        r"model.npz: its decoder/blocks/2/\S+ is \(16.*absent"):
+      loop._initial_state(wider, tx, mesh)
+    with self.assertRaisesRegex(config_lib.ConfigError,
+                                r"init_from: .*none\.npz: no such model"):
+      config_lib.load_config(_TINY, {
+        **_SHORT, "train.init_from": os.path.join(source, "none.npz")})
 
   def test_resumed_run_ends_like_an_uninterrupted_one(self):
     self._fast_compile()
