@@ -140,16 +140,24 @@ def region_grids(params, fields: methods.RegionFields, cloud: PointCloud,
   syncs.count += 1
   timings["base_grid"] = time.perf_counter() - clock
   clock = time.perf_counter()
-  occupied_at, uncertain_at = _fields_at(params, fields)
-  occupied = _host_refine(
-    occupied_at, encoded, fields.occupied_level, base[0], settings, padding,
-    OCCUPIED_MARGIN, syncs, pack=True)
-  timings["occupied_grid"] = time.perf_counter() - clock
-  clock = time.perf_counter()
-  uncertain = _host_refine(
-    uncertain_at, encoded, fields.uncertain_level, base[1], settings,
-    padding, 0.0, syncs, pack=True)
-  timings["uncertain_grid"] = time.perf_counter() - clock
+  occupied_at, uncertain_at, both_at = _fields_at(params, fields)
+  levels = (fields.occupied_level, fields.uncertain_level)
+  if fields.one_pass:
+    # Each level evaluates the union of both fields' points once.
+    occupied, uncertain = _host_refine(
+      both_at, encoded, levels, base, settings, padding,
+      (OCCUPIED_MARGIN, 0.0), syncs, pack=True)
+    timings["both_grids"] = time.perf_counter() - clock
+  else:
+    (occupied,) = _host_refine(
+      occupied_at, encoded, levels[:1], base[:1], settings, padding,
+      (OCCUPIED_MARGIN,), syncs, pack=True)
+    timings["occupied_grid"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    (uncertain,) = _host_refine(
+      uncertain_at, encoded, levels[1:], base[1:], settings, padding,
+      (0.0,), syncs, pack=True)
+    timings["uncertain_grid"] = time.perf_counter() - clock
   timings["host_syncs"] = syncs.count
   return RegionGrids(fields=fields, state=state, reference=reference,
                      timings=timings, occupied=occupied, uncertain=uncertain)
@@ -171,8 +179,9 @@ class _Syncs:
 
 
 def _fields_at(params, fields: methods.RegionFields):
-  """The occupied and the uncertain field as `(state, reference, points)
-  -> (b, c)`, for any batch's (or selected rows') state and reference."""
+  """The occupied field, the uncertain field and both together as
+  `(state, reference, points) -> (b, c)` (both: a pair of those), for any
+  batch's (or selected rows') state and reference."""
   def occupied(state, reference, points):
     del reference
     return fields.occupied(params, state, points)
@@ -180,14 +189,18 @@ def _fields_at(params, fields: methods.RegionFields):
   def uncertain(state, reference, points):
     return fields.uncertain(params, state, points, reference)
 
-  return occupied, uncertain
+  def both(state, reference, points):
+    return fields.both(params, state, points, reference)
+
+  return occupied, uncertain, both
 
 
-def _host_refine(field, encoded: EncodedViews, level: float, base_values,
-                 settings: Settings, padding: float, margin: float,
-                 syncs: _Syncs, *, pack: bool) -> np.ndarray:
-  """`(b, r, r, r)` host-side multiresolution values of one field
-  (`_fields_at`) of the encoded views; with `pack`, a batch's points fill
+def _host_refine(field, encoded: EncodedViews, levels, base_values,
+                 settings: Settings, padding: float, margins,
+                 syncs: _Syncs, *, pack: bool) -> list[np.ndarray]:
+  """`(b, r, r, r)` host-side multiresolution values of the fields one
+  function of `_fields_at` gives (one, or both at `levels` and
+  `margins`), of the encoded views; with `pack`, a batch's points fill
   whole rows, each evaluated for the view `RegionFields.select` picks,
   instead of every view being padded to the widest."""
   state, reference = encoded.state, encoded.reference
@@ -197,14 +210,15 @@ def _host_refine(field, encoded: EncodedViews, level: float, base_values,
       state, reference, jnp.asarray(views))
     return field(selected, selected_reference, points)
 
-  return multiresolution.evaluate_multires(
-    syncs.counted(lambda p: field(state, reference, p)), level,
+  grids = multiresolution.evaluate_multires_fields(
+    syncs.counted(lambda p: field(state, reference, p)), levels,
     resolution=settings.resolution,
     base_resolution=base_resolution(settings.resolution, True),
     padding=padding, chunk_size=CHUNK_SIZE,
-    batch_size=int(base_values.shape[0]), margin=margin,
+    batch_size=int(base_values[0].shape[0]), margins=margins,
     base_values=base_values,
-    row_fn=syncs.counted(rows) if pack else None).values
+    row_fn=syncs.counted(rows) if pack else None)
+  return [g.values for g in grids]
 
 
 @functools.lru_cache(maxsize=16)
@@ -248,7 +262,7 @@ def _device_grids(params, encoded: EncodedViews, settings: Settings,
     params, state, jnp.asarray(reference), base))
   syncs.count += 1
   grids, fallbacks = [], 0
-  occupied_at, uncertain_at = _fields_at(params, fields)
+  occupied_at, uncertain_at, _ = _fields_at(params, fields)
   for name, counts, base, field, level, margin in (
       ("occupied", out["counts"][0], out["base"][0], occupied_at,
        fields.occupied_level, OCCUPIED_MARGIN),
@@ -256,8 +270,8 @@ def _device_grids(params, encoded: EncodedViews, settings: Settings,
        fields.uncertain_level, 0.0)):
     if multires_device.overflowed(counts, plan):
       fallbacks += 1
-      grids.append(_host_refine(field, encoded, level, base, settings,
-                                padding, margin, syncs, pack=False))
+      grids += _host_refine(field, encoded, (level,), (base,), settings,
+                            padding, (margin,), syncs, pack=False)
     else:
       grids.append(out[name])
   timings["grids"] = time.perf_counter() - clock

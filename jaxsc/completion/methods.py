@@ -71,6 +71,9 @@ class _Parts:
   outputs: Callable       # (params, state, points) -> rule inputs
   occupied_of: Callable   # outputs -> (b, c) occupied field
   batch_axis: int = 0     # the views' axis of every leaf of the state
+  # The occupied field alone costs a whole `outputs` pass, so evaluating
+  # both fields wherever either is wanted costs no more.
+  one_pass: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,6 +162,9 @@ class RegionFields:
       that row `k` of the other functions' points is evaluated for view
       `views[k]` (`r` = the batch size: the programs compiled for the
       batch run unchanged).
+    one_pass: `occupied` costs as much as `both` (trinary, dropout, VAE;
+      not the gradient rule, whose occupied field needs no gradient), so
+      multiresolution refines the two fields together through `both`.
   """
 
   prepare: Callable
@@ -170,6 +176,7 @@ class RegionFields:
   outputs: Callable
   both: Callable
   select: Callable
+  one_pass: bool = False
 
 
 def region_fields(functions: OccupancyFunctions, method: str, tau: float,
@@ -208,7 +215,7 @@ def region_fields(functions: OccupancyFunctions, method: str, tau: float,
     uncertain=jax.jit(uncertain), statistic=parts.statistic,
     occupied_level=levels[0], uncertain_level=levels[1],
     outputs=jitted_outputs, both=jax.jit(both),
-    select=_selector(parts.batch_axis))
+    select=_selector(parts.batch_axis), one_pass=parts.one_pass)
 
 
 @functools.lru_cache(maxsize=2)
@@ -291,7 +298,7 @@ def _gradient_parts(functions, num_samples, gradient_of) -> _Parts:
 
   # The occupied field alone needs no gradient: the plain logits.
   return _Parts(_deterministic(functions), functions.logits, statistic,
-                outputs, lambda out: out[0])
+                outputs, lambda out: out[0], one_pass=False)
 
 
 def _gradient_uncertain(tau, tau_u, level):

@@ -20,6 +20,7 @@ import dataclasses
 import itertools
 from collections.abc import Callable
 
+import jax
 import numpy as np
 import scipy.ndimage
 
@@ -149,14 +150,25 @@ def _lattice_points(grid, lattice, index) -> np.ndarray:
   return grid.index_to_points(ijk).astype(np.float32)
 
 
-def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
-                     batched) -> None:
-  """Evaluates `fn` where `todo` and writes the results into `values`."""
+def _leaves(out, count: int) -> list[np.ndarray]:
+  """A field function's output, one array or a tuple of one per field, as
+  float32 arrays of `count` values each."""
+  leaves = list(out) if isinstance(out, tuple | list) else [out]
+  if not all(isinstance(leaf, np.ndarray) and leaf.size == count
+             for leaf in leaves):
+    raise ValueError("fn must return one scalar per point, (c,) or (b, c), "
+                     "or a tuple of those, one per field")
+  return [leaf.astype(np.float32) for leaf in leaves]
+
+
+def _evaluate_points(fn, grid, todo, lattice, chunk_size,
+                     batched) -> list[np.ndarray]:
+  """`fn` where `todo`: one float32 array per field, in the order in which
+  boolean indexing walks `todo` (C order: shape by shape, each in the
+  order of its flatnonzero, as the rows are built)."""
   flat = todo.reshape(todo.shape[0], -1)
   counts = flat.sum(axis=1)
   width = int(counts.max())
-  if width == 0:
-    return
   rows = []
   for mask in flat:
     index = np.flatnonzero(mask)
@@ -167,17 +179,13 @@ def _evaluate_points(fn, grid, todo, lattice, values, chunk_size,
   points = np.stack(rows)
   out = chunks.query_in_chunks(fn, points if batched else points[0],
                                chunk_size)
-  if not isinstance(out, np.ndarray) or out.size != todo.shape[0] * width:
-    raise ValueError("fn must return one scalar per point, (c,) or (b, c)")
-  out = out.astype(np.float32).reshape(todo.shape[0], width)
-  # Boolean indexing walks `todo` in C order: shape by shape, each in the
-  # order of its flatnonzero, as the rows were built.
-  values[todo] = np.concatenate(
-    [out[row, :count] for row, count in enumerate(counts)])
+  return [np.concatenate([leaf.reshape(todo.shape[0], width)[row, :count]
+                          for row, count in enumerate(counts)])
+          for leaf in _leaves(out, todo.shape[0] * width)]
 
 
-def _evaluate_packed(row_fn, grid, todo, lattice, values,
-                     chunk_size) -> None:
+def _evaluate_packed(row_fn, grid, todo, lattice,
+                     chunk_size) -> list[np.ndarray]:
   """`_evaluate_points` for a batch through `row_fn`: each shape's points
   in rows of `chunk_size` (its last row padded by repeating its last
   point), `b` rows per call whatever shape each row belongs to, instead of
@@ -185,8 +193,6 @@ def _evaluate_packed(row_fn, grid, todo, lattice, values,
   b = todo.shape[0]
   flat = todo.reshape(b, -1)
   counts = flat.sum(axis=1)
-  if not counts.any():
-    return
   segments, owners, spans = [], [], []
   for shape, mask in enumerate(flat):
     index = np.flatnonzero(mask)
@@ -209,12 +215,14 @@ def _evaluate_packed(row_fn, grid, todo, lattice, values,
   # Every call is dispatched before the first result is read back.
   pending = [row_fn(points[k:k + b], owners[k:k + b])
              for k in range(0, calls * b, b)]
-  out = np.concatenate([np.asarray(r, np.float32).reshape(b, chunk_size)
-                        for r in pending])[:total]
+  fields = zip(*(_leaves(jax.device_get(r), b * chunk_size)
+                 for r in pending), strict=True)
+  out = [np.concatenate([leaf.reshape(b, chunk_size) for leaf in field]
+                        )[:total] for field in fields]
   # Rows are shape by shape, each in its flatnonzero order, as `todo`'s
   # boolean index walks them.
-  values[todo] = np.concatenate(
-    [out[start:stop].reshape(-1)[:count] for start, stop, count in spans])
+  return [np.concatenate([leaf[start:stop].reshape(-1)[:count]
+                          for start, stop, count in spans]) for leaf in out]
 
 
 def check_levels(resolution: int, base_resolution: int) -> int:
@@ -289,13 +297,50 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
   Returns:
     A `MultiresGrid` on the `VoxelGrid(resolution, padding)` centres.
   """
+  return evaluate_multires_fields(
+    fn, (level,), resolution=resolution, base_resolution=base_resolution,
+    padding=padding, chunk_size=chunk_size, batch_size=batch_size,
+    dilation=dilation, margins=(margin,),
+    base_values=None if base_values is None else (base_values,),
+    row_fn=row_fn)[0]
+
+
+def evaluate_multires_fields(
+    fn: Callable, levels, *, resolution: int = 128,
+    base_resolution: int = 32, padding: float = 1.5,
+    chunk_size: int = 16384, batch_size: int | None = None,
+    dilation: int = 1, margins=None, base_values=None,
+    row_fn: Callable | None = None) -> list[MultiresGrid]:
+  """`evaluate_multires` of several fields that one call of `fn` gives
+  together (a trinary head's occupied and uncertain field).
+
+  Each field refines the cells near its own level, exactly as
+  `evaluate_multires` of it alone would, and each level calls `fn` once,
+  on the union of the fields' points: a point two fields want costs one
+  evaluation, and a batch waits on the device once per level, not once per
+  level and field.
+
+  Args:
+    fn: as `evaluate_multires`' but returning a tuple of `k` fields.
+    levels: the `k` fields' iso-levels.
+    resolution, base_resolution, padding, chunk_size, batch_size, dilation:
+      as `evaluate_multires`'.
+    margins: `k` margins (`evaluate_multires`' `margin`); None: all 0.
+    base_values: `k` arrays, `evaluate_multires`' `base_values`, or None.
+    row_fn: as `evaluate_multires`' but returning the `k` fields.
+
+  Returns:
+    The `k` fields' `MultiresGrid`s, each with its own `evaluated`.
+  """
   stride = check_levels(resolution, base_resolution)
   chunks.check_chunk_size(chunk_size)
+  k = len(levels)
+  margins = (0.0,) * k if margins is None else tuple(margins)
   if not isinstance(dilation, int | np.integer) or dilation < 0:
     raise ValueError(f"dilation must be a non-negative integer, got "
                      f"{dilation!r}")
-  if not margin >= 0:
-    raise ValueError(f"margin must be >= 0, got {margin!r}")
+  if len(margins) != k or not all(m >= 0 for m in margins):
+    raise ValueError(f"margin(s) must be {k} values >= 0, got {margins!r}")
   if batch_size is not None and (
       not isinstance(batch_size, int | np.integer) or batch_size < 1):
     raise ValueError(f"batch_size must be None or a positive integer, got "
@@ -304,34 +349,56 @@ def evaluate_multires(fn: Callable, level: float, *, resolution: int = 128,
   b = 1 if batch_size is None else batch_size
   lattice = lattice_indices(resolution, stride)
   shape = (b,) + (len(lattice),) * 3
-  evaluated = np.ones(shape, bool)
+  batched = batch_size is not None
+  packed = row_fn is not None and b > 1
+
+  def evaluate(todo, fine):
+    if packed:
+      return _evaluate_packed(row_fn, grid, todo, fine, chunk_size)
+    return _evaluate_points(fn, grid, todo, fine, chunk_size, batched)
+
   if base_values is None:
-    values = np.zeros(shape, np.float32)
-    _evaluate_points(fn, grid, evaluated, lattice, values, chunk_size,
-                     batch_size is not None)
+    everywhere = np.ones(shape, bool)
+    values = [np.zeros(shape, np.float32) for _ in range(k)]
+    for value, out in zip(values, _evaluate_points(
+        fn, grid, everywhere, lattice, chunk_size, batched), strict=True):
+      value[everywhere] = out
   else:
-    values = np.asarray(base_values, np.float32)
-    if values.shape != shape[batch_size is None:]:
-      raise ValueError(f"base_values must have shape "
-                       f"{shape[batch_size is None:]}, got {values.shape}")
-    values = values.reshape(shape).copy()
+    if len(base_values) != k:
+      raise ValueError(f"base_values must hold {k} arrays, got "
+                       f"{len(base_values)}")
+    values = []
+    for value in base_values:
+      value = np.asarray(value, np.float32)
+      if value.shape != shape[not batched:]:
+        raise ValueError(f"base_values must have shape "
+                         f"{shape[not batched:]}, got {value.shape}")
+      values.append(value.reshape(shape).copy())
+  evaluated = [np.ones(shape, bool) for _ in range(k)]
   while stride > 1:
-    opened = _near_level(values, level, margin)
+    opened = [_near_level(v, level, margin)
+              for v, level, margin in zip(values, levels, margins,
+                                          strict=True)]
     if dilation:
-      opened = scipy.ndimage.binary_dilation(
-        opened, np.ones((1, 3, 3, 3), bool), iterations=dilation)
+      opened = [scipy.ndimage.binary_dilation(
+        o, np.ones((1, 3, 3, 3), bool), iterations=dilation) for o in opened]
     stride //= 2
     fine = lattice_indices(resolution, stride)
-    values = _upsample(values, lattice, fine)
-    evaluated = _embed(evaluated, lattice, fine)
-    todo = _covered(opened, lattice, fine) & ~evaluated
-    if row_fn is not None and b > 1:
-      _evaluate_packed(row_fn, grid, todo, fine, values, chunk_size)
-    else:
-      _evaluate_points(fn, grid, todo, fine, values, chunk_size,
-                       batch_size is not None)
-    evaluated |= todo
+    values = [_upsample(v, lattice, fine) for v in values]
+    evaluated = [_embed(e, lattice, fine) for e in evaluated]
+    todo = [_covered(o, lattice, fine) & ~e
+            for o, e in zip(opened, evaluated, strict=True)]
+    union = np.logical_or.reduce(todo) if k > 1 else todo[0]
+    if union.any():
+      out = evaluate(union, fine)
+      for field in range(k):
+        # The union's values in its boolean-index order; this field's
+        # points among them.
+        mine = out[field] if k == 1 else out[field][todo[field][union]]
+        values[field][todo[field]] = mine
+        evaluated[field] |= todo[field]
     lattice = fine
-  if batch_size is None:
-    return MultiresGrid(values[0], evaluated[0])
-  return MultiresGrid(values, evaluated)
+  if not batched:
+    return [MultiresGrid(v[0], e[0]) for v, e in zip(values, evaluated,
+                                                      strict=True)]
+  return [MultiresGrid(v, e) for v, e in zip(values, evaluated, strict=True)]

@@ -19,7 +19,10 @@ from jaxsc.cli import compile_cache  # noqa: E402
 from jaxsc.io import clouds  # noqa: E402
 
 # The programs whose compilation the cache saves (grids.py's timings).
-DEVICE_TIMINGS = ("encode", "base_grid", "occupied_grid", "uncertain_grid")
+# A one-pass method refines both fields together ("both_grids"), the
+# gradient rule each apart.
+DEVICE_TIMINGS = ("encode", "base_grid", "both_grids", "occupied_grid",
+                  "uncertain_grid")
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +64,8 @@ def _entries(cache: pathlib.Path) -> list[pathlib.Path]:
 
 
 def _device_seconds(run: dict) -> float:
-  return sum(run["result"]["timings_s"][name] for name in DEVICE_TIMINGS)
+  timings = run["result"]["timings_s"]
+  return sum(timings.get(name, 0.0) for name in DEVICE_TIMINGS)
 
 
 def _same_output(run: dict, reference: dict) -> None:

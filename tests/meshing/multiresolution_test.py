@@ -222,5 +222,56 @@ def test_packed_rows_give_the_padded_batchs_values():
     owners = np.concatenate(calls)
     assert np.bincount(owners, minlength=3)[2] > np.bincount(owners)[0]
 
+@pytest.mark.parametrize("packed", [False, True])
+def test_fields_refined_together_are_each_refined_alone(packed):
+  # Two fields of one call (a ball and an offset blob, partly overlapping)
+  # over a batch of two scales: each field's values and evaluated points
+  # are those of its own refinement, and each level evaluates the union
+  # of the two fields' points once.
+  scales = np.array([1.0, 0.8], np.float32)
+  centre = np.array([0.15, 0.0, 0.0], np.float32)
+
+  def ball(points, s):
+    return 10.0 * (0.5 * s[:, None] - np.linalg.norm(points, axis=-1))
+
+  def blob(points, s):
+    return 6.0 * (0.45 * s[:, None]
+                  - np.linalg.norm(points - centre, axis=-1))
+
+  seen = {"together": 0, "alone": 0}
+
+  def counted(fn, key):
+    def call(points, *rest):
+      seen[key] += points.shape[0] * points.shape[1]
+      return fn(points, *rest)
+
+    return call
+
+  def both(points):
+    return ball(points, scales), blob(points, scales)
+
+  def rows(points, shapes):
+    return ball(points, scales[shapes]), blob(points, scales[shapes])
+
+  common = dict(resolution=64, base_resolution=16, padding=0.1,
+                chunk_size=512, batch_size=2)
+  together = multiresolution.evaluate_multires_fields(
+    counted(both, "together"), (0.0, 1.0), margins=(0.5, 0.0),
+    row_fn=counted(rows, "together") if packed else None, **common)
+  alone = [
+    multiresolution.evaluate_multires(
+      counted(lambda p, f=f: f(p, scales), "alone"), level, margin=margin,
+      row_fn=counted(lambda p, v, f=f: f(p, scales[v]), "alone")
+      if packed else None, **common)
+    for f, level, margin in ((ball, 0.0, 0.5), (blob, 1.0, 0.0))]
+  for got, want in zip(together, alone, strict=True):
+    np.testing.assert_array_equal(got.evaluated, want.evaluated)
+    np.testing.assert_array_equal(got.values, want.values)
+  # The fields share points: the union costs less than both apart.
+  union = together[0].evaluated | together[1].evaluated
+  assert union.sum() < 0.95 * sum(g.num_evaluated for g in together)
+  assert seen["together"] < 0.95 * seen["alone"]
+
+
 if __name__ == "__main__":
   absltest.main()
