@@ -5,6 +5,7 @@ tests assert on frames, grids and fields, with thresholds taken from the
 fields' own quantiles so that every region compared is non-trivial.
 """
 
+import dataclasses
 import io
 import threading
 import time
@@ -16,11 +17,12 @@ import pytest
 import scipy.spatial
 
 import jaxsc
+from jaxsc.completion import grids, preprocess
 from jaxsc.completion import model as model_lib
-from jaxsc.completion import preprocess
 from jaxsc.geometry import cameras
 from jaxsc.io.errors import InputError
 from jaxsc.meshing import components
+from jaxsc.types import PointCloud
 
 RES = 32
 
@@ -251,6 +253,30 @@ def test_multires_agrees_with_dense(model, view):
   occupied = (dense.labels == 1, multi.labels == 1)
   iou = (occupied[0] & occupied[1]).sum() / (occupied[0] | occupied[1]).sum()
   assert iou > 0.99
+
+
+def test_one_pass_fields_are_refined_together_as_each_alone(model, view):
+  # A batch of two views, packed rows: the trinary fields refined together
+  # (one evaluation per level of the union of their points) equal each
+  # field refined on its own.
+  settings = model.settings(resolution=64)
+  fields = model.fields(settings)
+  assert fields.one_pass
+  rng = np.random.default_rng(0)
+  points = rng.uniform(-0.5, 0.5, (2, model.num_points, 3)).astype(
+    np.float32)
+  points[1] *= 0.6
+  cloud = PointCloud(points=points, mask=np.ones(points.shape[:2], bool))
+  together = grids.region_grids(model.params, fields, cloud, settings,
+                                model.padding)
+  alone = grids.region_grids(
+    model.params, dataclasses.replace(fields, one_pass=False), cloud,
+    settings, model.padding)
+  np.testing.assert_array_equal(together.occupied, alone.occupied)
+  np.testing.assert_array_equal(together.uncertain, alone.uncertain)
+  assert "both_grids" in together.timings
+  assert "occupied_grid" in alone.timings
+  assert together.timings["host_syncs"] < alone.timings["host_syncs"]
 
 
 def test_cleanup_and_input_errors(model, view):
