@@ -137,7 +137,9 @@ def write_preview(path: str | os.PathLike, result, grasps=()) -> None:
   _centred(pen, f"{result.name}: {result.method}, occupied (grey), uncertain "
            f"(red), input (blue){shown}", canvas.width / 2, _CAPTION / 2)
   with atomic.replacing(path) as tmp:
-    canvas.save(tmp, format="PNG")
+    # zlib level 1: a third of level 6's time, a few percent larger for a
+    # picture of flat colours.
+    canvas.save(tmp, format="PNG", compress_level=1)
 
 
 def _with_points(image: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -27,7 +27,9 @@ folder back; `query` looks points up in the grids.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import functools
 import importlib.metadata
 import json
 import os
@@ -261,7 +263,12 @@ class CompletionResult:
     names = file_names(formats, preview, grasps is not None)
     formats = check_formats(formats)
     hands = [] if grasps is None else grasps.meshes()
-    with atomic.replacing_folder(folder) as tmp:
+    with atomic.replacing_folder(folder) as tmp, \
+        concurrent.futures.ThreadPoolExecutor(1) as pool:
+      # The picture is ray-cast (Embree, outside the GIL) while the other
+      # files are compressed and written (zlib, also outside it).
+      drawn = pool.submit(self._write_preview, tmp / "preview.png",
+                          hands) if preview else None
       for fmt in formats:
         if fmt == "glb":
           export.write_scene(tmp / "scene.glb", self.occupied_mesh,
@@ -276,10 +283,6 @@ class CompletionResult:
       lookup.write_uncertain_points(tmp / lookup.POINTS_FILE,
                                     self.uncertain_points,
                                     self.uncertain_probabilities)
-      if preview:
-        from jaxsc.completion import preview as preview_lib
-
-        preview_lib.write_preview(tmp / "preview.png", self, grasps=hands)
       summary = self.summary()
       if grasps is not None:
         from jaxsc.completion import grasps as grasps_lib
@@ -287,9 +290,17 @@ class CompletionResult:
         grasps_lib.write_grasps(tmp / grasps_lib.GRASPS_FILE, grasps)
         summary["grasps"] = grasps.summary()
       summary["files"] = list(names)
+      if drawn is not None:
+        drawn.result()
       atomic.write_bytes(tmp / "result.json",
                          json.dumps(summary, indent=1).encode())
     return [folder / name for name in names]
+
+
+  def _write_preview(self, path: pathlib.Path, hands) -> None:
+    from jaxsc.completion import preview as preview_lib
+
+    preview_lib.write_preview(path, self, grasps=hands)
 
 
 def check_formats(formats) -> tuple[str, ...]:
@@ -339,6 +350,13 @@ def is_complete(folder: str | os.PathLike, formats=DEFAULT_FORMATS,
 
 def versions() -> dict[str, str]:
   """Versions of the packages a result depends on."""
+  return dict(_versions())
+
+
+@functools.cache
+def _versions() -> dict[str, str]:
+  # Read once per process: each lookup parses a package's metadata, a
+  # tenth of a saved result's time otherwise.
   out = {}
   for name in _VERSIONED:
     try:

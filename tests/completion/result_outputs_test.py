@@ -240,6 +240,27 @@ def test_formats_choose_the_mesh_files(result, tmp_path):
   assert not (tmp_path / "w").exists()
 
 
+def test_a_failed_preview_keeps_the_folder_as_it_was(result, tmp_path,
+                                                    monkeypatch):
+  # The preview is drawn beside the other files' writing; its failure
+  # still fails the save and leaves the earlier result whole.
+  from jaxsc.completion import preview
+
+  out = tmp_path / "v"
+  result.save(out, formats=("ply",))
+  before = {p.name: p.read_bytes() for p in out.iterdir()}
+  assert "preview.png" in before
+
+  def broken(path, result, grasps=()):
+    raise OSError("disk full")
+
+  monkeypatch.setattr(preview, "write_preview", broken)
+  with pytest.raises(OSError, match="disk full"):
+    result.save(out, formats=("ply",))
+  assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["v"]
+
+
 def test_result_json_matches_its_schema(folder):
   schema = json.loads(SCHEMA.read_text())
   jsonschema.Draft202012Validator.check_schema(schema)
