@@ -151,6 +151,7 @@ def write_labels(path: str | os.PathLike, grids: LabelGrids) -> None:
 
 # float16's smallest normal number (6.1e-5): `probabilities` stores 0 below.
 _HALF_NORMAL = np.float32(np.finfo(np.float16).smallest_normal)
+_HALF_NORMAL_LOGIT = float(np.log(_HALF_NORMAL / (1 - _HALF_NORMAL)))
 
 
 def probabilities(field) -> np.ndarray:
@@ -162,8 +163,15 @@ def probabilities(field) -> np.ndarray:
   stored as 0: most of a grid lies far from the object, and numpy turns
   such values into float16 subnormals about ten times slower.
   """
-  p = special.expit(np.asarray(field, np.float32))
-  return np.where(p < _HALF_NORMAL, np.float32(0), p).astype(np.float16)
+  field = np.asarray(field, np.float32)
+  out = np.zeros(field.shape, np.float16)
+  # Only logits above about -9.7 reach the smallest normal; the sigmoid of
+  # the rest (most of a grid) is not computed at all. The margin of 1
+  # keeps the exact test below on the sigmoid itself.
+  near = field > _HALF_NORMAL_LOGIT - 1
+  p = special.expit(field[near])
+  out[near] = np.where(p < _HALF_NORMAL, np.float32(0), p)
+  return out
 
 
 def read_labels(path: str | os.PathLike) -> LabelGrids:

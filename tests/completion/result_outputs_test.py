@@ -94,6 +94,25 @@ def test_labels_npz_holds_grids_probabilities_and_transform(result, folder):
   assert not list(folder.glob(".*"))
 
 
+def test_stored_probabilities_are_the_sigmoid_or_zero_below_half_normal():
+  from jaxsc.completion import lookup
+
+  rng = np.random.default_rng(0)
+  field = np.concatenate([
+    rng.normal(-12.0, 4.0, 20000), rng.normal(0.0, 6.0, 2000),
+    np.linspace(-11.0, -8.5, 4999),
+    [np.inf, -np.inf, 0.0, 50.0, -50.0]]).astype(np.float32)
+  field = field.reshape(-1, 4)
+  got = lookup.probabilities(field)
+  assert got.dtype == np.float16 and got.shape == field.shape
+  exact = 1.0 / (1.0 + np.exp(-field.astype(np.float64)))
+  half_normal = np.finfo(np.float16).smallest_normal
+  small = exact < half_normal
+  assert (got[small & (exact < 0.99 * half_normal)] == 0).all()
+  np.testing.assert_allclose(got[~small], exact[~small], rtol=1e-3)
+  assert (got[~small] >= half_normal).all()
+
+
 def test_uncertain_points_ply_has_a_probability_per_point(result, folder):
   path = folder / "uncertain_points.ply"
   points = clouds.read_cloud(path)
