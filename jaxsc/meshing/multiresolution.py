@@ -22,7 +22,6 @@ from collections.abc import Callable
 
 import jax
 import numpy as np
-import scipy.ndimage
 
 from jaxsc.meshing import chunks
 from jaxsc.meshing.grid import VoxelGrid
@@ -71,6 +70,23 @@ def _near_level(values: np.ndarray, level: float, margin: float
   return (high >= level - margin) & (low < level + margin)
 
 
+def dilate_cells(mask: np.ndarray, rings: int) -> np.ndarray:
+  """`(b, n, n, n)` cells -> the same with `rings` rings of neighbours
+  (26-connected) added, each shape on its own: `scipy.ndimage.
+  binary_dilation` by a 3^3 cube, as three one-axis passes of shifted ORs
+  (several times faster)."""
+  for _ in range(rings):
+    for axis in (1, 2, 3):
+      def part(start, stop, axis=axis):
+        return (slice(None),) * axis + (slice(start, stop),)
+
+      grown = mask.copy()
+      grown[part(1, None)] |= mask[part(None, -1)]
+      grown[part(None, -1)] |= mask[part(1, None)]
+      mask = grown
+  return mask
+
+
 def axis_weights(coarse, fine) -> tuple[np.ndarray, np.ndarray]:
   """`(left, weight)`: each fine position's coarse interval and its
   float64 linear weight towards the interval's right end."""
@@ -89,12 +105,36 @@ def cell_pair(coarse, fine) -> tuple[np.ndarray, np.ndarray]:
   return c0, c1
 
 
+def _runs(*indices) -> list[tuple[int, int, tuple[slice, ...]]]:
+  """Equal-length increasing index arrays cut into runs in which every
+  array steps by one constant: `(k0, k1, slices)`, positions `k0:k1` of
+  the arrays as one basic slice each (strided copies instead of gathers)."""
+  n, runs, k0 = len(indices[0]), [], 0
+  while k0 < n:
+    k1 = k0 + 1
+    if k1 < n:
+      steps = [int(ix[k1] - ix[k0]) for ix in indices]
+      if min(steps) > 0:
+        while k1 + 1 < n and all(int(ix[k1 + 1] - ix[k1]) == step
+                                 for ix, step in zip(indices, steps,
+                                                     strict=True)):
+          k1 += 1
+        k1 += 1
+    runs.append((k0, k1, tuple(
+      slice(int(ix[k0]), int(ix[k1 - 1]) + 1,
+            max(1, int(ix[k1 - 1] - ix[k0]) // max(1, k1 - k0 - 1)))
+      for ix in indices)))
+    k0 = k1
+  return runs
+
+
 def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
   """Linear interpolation of a lattice axis at finer lattice positions.
 
   Positions on a coarse one (weight 0) are copied, the others computed as
   `a + w (b - a)`: the same values bit for bit as that formula everywhere
-  (`multires_device` uses it), in about half the time.
+  (`multires_device` uses it). Both are done run by run of evenly spaced
+  positions with basic slices, several times faster than gathering them.
   """
   left, weight = axis_weights(coarse, fine)
   shape = list(values.shape)
@@ -104,18 +144,19 @@ def _interpolate_axis(values, coarse, fine, axis: int) -> np.ndarray:
   def along(index):
     return (slice(None),) * axis + (index,)
 
-  exact = weight == 0
-  out[along(np.flatnonzero(exact))] = np.take(values, left[exact], axis=axis)
-  between = np.flatnonzero(~exact)
+  exact = np.flatnonzero(weight == 0)
+  for _, _, (to, source) in _runs(exact, left[exact]):
+    out[along(to)] = values[along(source)]
+  between = np.flatnonzero(weight != 0)
+  w = weight[between].astype(values.dtype)
   shape = [1] * values.ndim
-  shape[axis] = len(between)
-  w = weight[between].reshape(shape).astype(values.dtype)
-  a = np.take(values, left[between], axis=axis)
-  b = np.take(values, left[between] + 1, axis=axis)
-  b -= a
-  b *= w
-  b += a
-  out[along(between)] = b
+  for k0, k1, (to, a, b) in _runs(between, left[between],
+                                  left[between] + 1):
+    shape[axis] = k1 - k0
+    d = values[along(b)] - values[along(a)]
+    d *= w[k0:k1].reshape(shape)
+    d += values[along(a)]
+    out[along(to)] = d
   return out
 
 
@@ -379,9 +420,7 @@ def evaluate_multires_fields(
     opened = [_near_level(v, level, margin)
               for v, level, margin in zip(values, levels, margins,
                                           strict=True)]
-    if dilation:
-      opened = [scipy.ndimage.binary_dilation(
-        o, np.ones((1, 3, 3, 3), bool), iterations=dilation) for o in opened]
+    opened = [dilate_cells(o, dilation) for o in opened]
     stride //= 2
     fine = lattice_indices(resolution, stride)
     values = [_upsample(v, lattice, fine) for v in values]

@@ -273,5 +273,18 @@ def test_fields_refined_together_are_each_refined_alone(packed):
   assert seen["together"] < 0.95 * seen["alone"]
 
 
+@pytest.mark.parametrize("rings", [0, 1, 2])
+def test_cell_dilation_is_scipys_by_a_cube_per_shape(rings):
+  import scipy.ndimage
+
+  rng = np.random.default_rng(rings)
+  mask = rng.random((3, 9, 11, 7)) > 0.97
+  mask[1, 0, 0, 0] = mask[2, -1, -1, -1] = True  # at the borders
+  want = mask if rings == 0 else scipy.ndimage.binary_dilation(
+    mask, np.ones((1, 3, 3, 3), bool), iterations=rings)
+  np.testing.assert_array_equal(
+    multiresolution.dilate_cells(mask, rings), want)
+
+
 if __name__ == "__main__":
   absltest.main()
