@@ -475,9 +475,9 @@ class Model:
         carving.camera_view(view.cloud, view.mask, view.center, view.scale),
         self.padding)
       timings = dict(timings, carving=time.perf_counter() - clock)
-    is_occupied = occupied >= fields.occupied_level
-    labels = np.where(is_occupied, 1, np.where(
-      uncertain >= fields.uncertain_level, 2, 0)).astype(np.uint8)
+    # uint8 from the start: half the time of np.where's int64 grids.
+    labels = (uncertain >= fields.uncertain_level).view(np.uint8) * np.uint8(2)
+    labels[occupied >= fields.occupied_level] = 1
     affine = view.net_to_output
     occupied_mesh, uncertain_mesh = grids.region_meshes(
       occupied, uncertain, fields, settings, padding=self.padding,
