@@ -142,11 +142,10 @@ class LoopTest(absltest.TestCase):
 
   def test_a_new_run_starts_from_the_trained_model_it_names(self):
     self._fast_compile()
-    source = self._workdir()
-    loop.train_and_evaluate(
-      config_lib.load_config(_TINY, {**_SHORT, "train.num_steps": 2}),
-      source)
-    trained_path = os.path.join(source, loop.LAST_EXPORT)
+    trained_path = os.path.join(self._workdir(), "model.npz")
+    model_config = config_lib.load_config(_TINY, _SHORT).model
+    params_io.save_params(trained_path, model_config, nnx.state(
+      factory.make_model(model_config, rngs=nnx.Rngs(1))))
     trained, _ = params_io.load_model(trained_path)
     want = jax.tree.leaves(nnx.state(trained, nnx.Param))
     # Another seed: without init_from the weights would differ.
