@@ -140,9 +140,11 @@ _MANIFEST = _define("string", "manifest", None,
                     "(relative to the file), after any INPUTs")
 PROCESSES = processes.define_flags(COMMAND)
 SUMMARY = "summary.json"
-# A new file waits two polls (its size must hold still once): 0.1 s keeps
-# that wait at 0.2 s at most, beside the view's own time.
-_WATCH_INTERVAL = _define("float", "watch_interval", 0.1,
+# A new file waits two polls (its size must hold still once): 0.05 s keeps
+# that wait at 0.1 s at most (0.075 s on average), beside the view's own
+# 0.4 s; a poll of a folder of a thousand done captures (depth image,
+# mask, sidecar) costs about 3 ms.
+_WATCH_INTERVAL = _define("float", "watch_interval", 0.05,
                           "seconds between two looks at the --watch folder",
                           lower_bound=0.01)
 

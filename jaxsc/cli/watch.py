@@ -106,6 +106,7 @@ class Folder:
     self._warn, self._error = warn, error
     self._sidecar_wait, self._clock = sidecar_wait, clock
     self._entries: dict[str, _Entry] = {}  # by file name
+    self._others: set[str] = set()  # files that are no inputs
     self._claims: dict[str, str] = {}  # output name -> file name
 
   def poll(self) -> list[Item]:
@@ -128,12 +129,22 @@ class Folder:
       self._forget(name)
     now = self._clock()
     ready = []
+    # Names of files that are no inputs are remembered (the test is on the
+    # name alone): a poll of a folder of done captures then costs a set
+    # lookup per file. A folder may become a bag once it holds its
+    # metadata, so folders are looked at again.
+    self._others &= present - folders
     for name in sorted(present):
-      if not (is_bag_folder(self.folder / name) if name in folders
-              else is_input_name(name)):
-        continue
       entry = self._entries.get(name)
       if entry is not None and entry.state in ("running", "done"):
+        continue
+      if name in self._others:
+        continue
+      if name in folders:
+        if not is_bag_folder(self.folder / name):
+          continue
+      elif not is_input_name(name):
+        self._others.add(name)
         continue
       signature = self._signature(name, present)
       if signature is None:  # gone, or no regular file
