@@ -164,11 +164,18 @@ def probabilities(field) -> np.ndarray:
   such values into float16 subnormals about ten times slower.
   """
   field = np.asarray(field, np.float32)
-  out = np.zeros(field.shape, np.float16)
   # Only logits above about -9.7 reach the smallest normal; the sigmoid of
-  # the rest (most of a grid) is not computed at all. The margin of 1
-  # keeps the exact test below on the sigmoid itself.
+  # the rest (most of an occupied grid) is not computed at all. The margin
+  # of 1 keeps the exact test below on the sigmoid itself.
   near = field > _HALF_NORMAL_LOGIT - 1
+  if 2 * np.count_nonzero(near) > field.size:
+    # Mostly near (an uncertain field is `level - margin` outside its
+    # region): one pass over the grid, without the gather and scatter.
+    # `~(p >= ...)` also zeroes NaN, which `near` leaves out.
+    p = special.expit(field)
+    p[~(p >= _HALF_NORMAL)] = 0
+    return p.astype(np.float16)
+  out = np.zeros(field.shape, np.float16)
   p = special.expit(field[near])
   out[near] = np.where(p < _HALF_NORMAL, np.float32(0), p)
   return out

@@ -111,6 +111,11 @@ def test_stored_probabilities_are_the_sigmoid_or_zero_below_half_normal():
   assert (got[small & (exact < 0.99 * half_normal)] == 0).all()
   np.testing.assert_allclose(got[~small], exact[~small], rtol=1e-3)
   assert (got[~small] >= half_normal).all()
+  # Mostly near values take the one-pass path: the same bits for the same
+  # values (the field's far values and infinities among them).
+  near = np.linspace(-3.0, 3.0, 3 * field.size).astype(np.float32)
+  dense = lookup.probabilities(np.concatenate([field.ravel(), near]))
+  assert dense[:field.size].tobytes() == got.ravel().tobytes()
 
 
 def test_uncertain_points_ply_has_a_probability_per_point(result, folder):
