@@ -62,6 +62,9 @@ def get_config(arg=None):
   # Query distributions, comma-separated: "uniform" (the paper's configs)
   # and/or "surface" (near-surface samples).
   config.data.query_kinds = "uniform"
+  # Share of each view's queries drawn inside the object's handle (0: all
+  # drawn alike, as the paper); a handle's thin section gets few.
+  config.data.handle_queries = 0.0
   config.data.augment = True         # Algorithm 1's noise (train and val)
   config.data.read_threads = 2       # grain reading threads
   config.data.num_workers = 0        # grain worker processes; 0 in-process

@@ -63,6 +63,11 @@ class PipelineConfig:
     candidates: queries drawn per kept query before the crop (official:
       5); all are used when too few of them survive.
     seed: seeds the shuffle and every random map.
+    handle_fraction: the share of each view's queries drawn from those
+      inside the object's handle (allowed kinds, in the net cube; with
+      replacement when there are fewer), for objects with a known handle:
+      a handle's thin section holds few uniform queries. 0 (default)
+      draws every query alike.
     num_epochs: passes over the split; None repeats forever.
     read_threads: grain reading threads per process.
     workers: grain worker processes (`mp_prefetch`); 0 = none.
@@ -77,6 +82,7 @@ class PipelineConfig:
   augment: augment_lib.AugmentConfig | None = augment_lib.AugmentConfig()
   candidates: int = 5
   seed: int = 0
+  handle_fraction: float = 0.0
   num_epochs: int | None = None
   read_threads: int = 2
   workers: int = 0
@@ -88,6 +94,9 @@ class PipelineConfig:
                          f"{getattr(self, name)}")
     if not self.query_kinds:
       raise ValueError("PipelineConfig.query_kinds is empty")
+    if not 0 <= self.handle_fraction < 1:
+      raise ValueError(f"PipelineConfig.handle_fraction must lie in [0, 1),"
+                       f" got {self.handle_fraction}")
 
 
 class ViewSource:
@@ -212,8 +221,28 @@ class SampleQueries(grain.transforms.RandomMap):
         raise ValueError(f"view {element['index']}: no query point lies in "
                          "the net cube")
       keep = rng.choice(survivors, size=m, replace=len(survivors) < m)
-    return {**element, "net_queries": points[keep].astype(np.float32),
-            "labels": labels_at(element, index[keep], self.config.trinary)}
+    chosen, net = index[keep], points[keep]
+    if self.config.handle_fraction > 0 and element["handle"] is not None:
+      chosen = self._with_handle(element, allowed, chosen, rng)
+      net = net_queries(element, chosen)
+    return {**element, "net_queries": net.astype(np.float32),
+            "labels": labels_at(element, chosen, self.config.trinary)}
+
+  def _with_handle(self, element: dict, allowed: np.ndarray,
+                   chosen: np.ndarray, rng: np.random.Generator
+                   ) -> np.ndarray:
+    """`chosen` with its last `handle_fraction` replaced by handle
+    queries (unchanged where the cube holds none)."""
+    inside = allowed[element["handle"][allowed]]
+    inside = inside[queries_lib.cube_mask(net_queries(element, inside),
+                                          self.config.padding)]
+    count = int(round(self.config.handle_fraction * len(chosen)))
+    if len(inside) == 0 or count == 0:
+      return chosen
+    chosen = chosen.copy()
+    chosen[len(chosen) - count:] = rng.choice(
+      inside, size=count, replace=len(inside) < count)
+    return chosen
 
 
 def pack(element: dict) -> dict[str, np.ndarray]:

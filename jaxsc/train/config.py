@@ -200,6 +200,8 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
   _require(d.protocol in PROTOCOLS, f"config.data.protocol must be one of "
            f"{PROTOCOLS}, got {d.protocol!r}")
   query_kinds(config)
+  _require(0 <= d.handle_queries < 1, f"config.data.handle_queries must lie "
+           f"in [0, 1), got {d.handle_queries}")
   _require(t.box_jitter >= 0, "config.train.box_jitter must be >= 0")
   _require(t.voxel_targets in VOXEL_TARGETS, f"config.train.voxel_targets "
            f"must be one of {VOXEL_TARGETS}, got {t.voxel_targets!r}")

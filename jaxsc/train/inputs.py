@@ -88,7 +88,8 @@ def pipeline_config(config, batch_size: int):
     query_kinds=config_lib.query_kinds(config),
     trinary=config.model.num_classes == 3,
     augment=augment.AugmentConfig() if d.augment else None,
-    seed=config.seed, read_threads=d.read_threads, workers=d.num_workers)
+    seed=config.seed, handle_fraction=d.handle_queries,
+    read_threads=d.read_threads, workers=d.num_workers)
 
 
 def train_iterator(config):

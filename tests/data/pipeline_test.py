@@ -195,3 +195,38 @@ def test_queries_cover_the_whole_net_cube(root):
       np.linalg.inv(element["object_to_gravity"]),
       frames.from_net(grid, element["center"], element["scale"]))
     assert np.abs(canonical).max() < half
+
+
+
+def test_a_share_of_the_queries_drawn_inside_the_handle(root):
+  share = dataclasses.replace(_CONFIG, augment=None, handle_fraction=0.25)
+  plain = dataclasses.replace(share, handle_fraction=0.0)
+  m, k = _CONFIG.num_queries, 64
+  source = pipeline.ViewSource(root, dataset.Dataset(root).split(
+    "novel_view", "train"))
+  for i in range(2):
+    rng = np.random.default_rng(i)
+    element = pipeline.AugmentCloud(None).random_map(source[i], rng)
+    element = pipeline.ToNetFrame().map(pipeline.ResampleCloud(
+      _CONFIG.num_points).random_map(element, rng))
+    assert element["handle"] is not None and element["handle"].any()
+    drawn = {name: pipeline.SampleQueries(config).random_map(
+               element, np.random.default_rng(7))
+             for name, config in (("share", share), ("plain", plain))}
+    # The first queries are the plain stream's; the last quarter moved.
+    np.testing.assert_allclose(drawn["share"]["net_queries"][:m - k],
+                               drawn["plain"]["net_queries"][:m - k],
+                               atol=1e-6)
+    np.testing.assert_array_equal(drawn["share"]["labels"][:m - k],
+                                  drawn["plain"]["labels"][:m - k])
+    handle = pipeline.net_queries(element, np.flatnonzero(element["handle"]))
+    tail = drawn["share"]["net_queries"][m - k:]
+    gap = np.linalg.norm(tail[:, None] - handle[None], axis=-1).min(axis=1)
+    assert gap.max() < 1e-5
+    # A handle is solid: occupied, or uncertain where the view hides it.
+    assert set(np.unique(drawn["share"]["labels"][m - k:])) <= {1, 2}
+    plain_tail = drawn["plain"]["net_queries"]
+    gap = np.linalg.norm(plain_tail[:, None] - handle[None], axis=-1)
+    assert (gap.min(axis=1) < 1e-5).mean() < 0.05
+  with pytest.raises(ValueError, match="handle_fraction"):
+    pipeline.PipelineConfig(handle_fraction=1.0)
