@@ -2,6 +2,7 @@
 
   python experiments/quality_table.py --eval test_safe=runs/eval_test_safe \
       --eval test_iou=runs/eval_test_iou --eval stress_safe=... \
+      [--previous prev32_=docs/default_models_quality.json] \
       --output docs/default_models_quality.md
 
 Each `--eval NAME=FOLDER` is one `jaxsc evaluate` output (its views.csv,
@@ -169,6 +170,10 @@ def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--eval", action="append", required=True,
                       help="NAME=FOLDER of a jaxsc evaluate output")
+  parser.add_argument("--previous", action="append", default=[],
+                      help="PREFIX=JSON: also list the evaluations of an "
+                      "earlier table's JSON (the models committed before), "
+                      "after these; those named as one of these get PREFIX")
   parser.add_argument("--output", required=True, help="markdown file")
   parser.add_argument("--compact", default=None,
                       help="also write the README's table here (needs "
@@ -184,6 +189,17 @@ def main() -> None:
     results[name] = {
       column: {"info": entry["info"], "groups": group_table(entry["rows"])}
       for column, entry in columns.items()}
+  for item in args.previous:
+    prefix, sep, file = item.partition("=")
+    if not sep:
+      parser.error(f"--previous {item!r}: expected PREFIX=JSON")
+    earlier = json.loads(pathlib.Path(file).read_text())
+    fresh = set(results)
+    for name, columns in earlier.items():
+      kept = f"{prefix}{name}" if name in fresh else name
+      if kept in results:
+        parser.error(f"--previous {item!r}: {kept!r} is listed twice")
+      results[kept] = columns
   output = pathlib.Path(args.output)
   output.write_text(markdown(results))
   if args.compact:
