@@ -7,6 +7,9 @@
 #   HEADS=trinary EXTRA="$T32" STEPS=5500 bash experiments/default_models.sh train
 #   HEADS=trinary EXTRA="$T32" STEPS=9000 bash experiments/default_models.sh train
 #                                    # 110 min, then resumed: 68 min, alone
+#   then 2,000 steps of fine-tuning with handle queries (22 min; the jaxsc
+#   train command of docs/default_models.md, "The handle-queries fine-tuning"),
+#   and its model_best.* copied to runs/trinary/ before `tune`
 #   HEADS=binary STEPS=3800 bash experiments/default_models.sh train  # ~93 min
 #   HEADS=binary STEPS=6800 bash experiments/default_models.sh train  # resumes
 #   HEADS=binary STEPS=10000 bash experiments/default_models.sh train # resumes
