@@ -20,14 +20,13 @@ and a JSON beside it. An experiment: nothing in `jaxsc complete` fills.
 from __future__ import annotations
 
 import argparse
-import json
-import pathlib
 
 import numpy as np
+import point_ablation
 
-from jaxsc import atomic, completion
+from jaxsc import completion
 from jaxsc.completion import methods
-from jaxsc.evaluation import metrics, views
+from jaxsc.evaluation import views
 from jaxsc.geometry import visibility
 
 MODELS = (("trinary", "trinary"), ("binary", "gradient"))
@@ -59,29 +58,9 @@ def _view_rows(model, method, args) -> list[dict]:
                                        args.margin)
                  if thickness > 0 else np.zeros(count, bool))
         filled = occupied | shell
-        values = metrics.view_metrics(element["labels"], filled,
-                                      uncertain & ~filled)
-        values.update(metrics.handle_coverage(
-          element["labels"], element["handle"], filled,
-          uncertain & ~filled))
-        rows.append({"thickness": thickness,
-                     "handle_view": views.handle_view(element),
-                     **{k: float(v) for k, v in values.items()}})
+        rows.append({"thickness": thickness, **point_ablation.view_values(
+          element, filled, uncertain & ~filled)})
   return rows
-
-
-def _summary(rows: list[dict]) -> dict:
-  def mean(key, kind=None):
-    values = [r[key] for r in rows if kind in (None, r["handle_view"])
-              and np.isfinite(r.get(key, np.nan))]
-    return float(np.mean(values)) if values else float("nan")
-
-  return {"occupied_iou": mean("occupied/iou"),
-          "occupied_precision": mean("occupied/precision"),
-          "occupied_recall": mean("occupied/recall"),
-          "visible_handle_recall": mean("handle/recall", "visible"),
-          "hidden_handle_recall": mean("handle/recall", "hidden"),
-          "views": len(rows)}
 
 
 def main() -> None:
@@ -99,7 +78,8 @@ def main() -> None:
     model = completion.load_model(name)
     rows = _view_rows(model, method, args)
     for thickness in THICKNESSES:
-      entry = _summary([r for r in rows if r["thickness"] == thickness])
+      entry = point_ablation.summary(
+        [r for r in rows if r["thickness"] == thickness])
       table.append({"model": f"{name} ({method})", "thickness": thickness,
                     **entry})
       print(table[-1], flush=True)
@@ -119,11 +99,7 @@ def main() -> None:
       f"{100 * e['occupied_recall']:.1f} | "
       f"{100 * e['visible_handle_recall']:.1f} | "
       f"{100 * e['hidden_handle_recall']:.1f} |")
-  out = pathlib.Path(args.output)
-  atomic.write_text(out, "\n".join(lines) + "\n")
-  atomic.write_text(out.with_suffix(".json"), json.dumps(table, indent=1)
-                    + "\n")
-  print(f"wrote {out}")
+  point_ablation.write_tables(args.output, lines, table)
 
 
 if __name__ == "__main__":

@@ -24,15 +24,13 @@ beside it. An experiment: `jaxsc complete` does not average.
 from __future__ import annotations
 
 import argparse
-import json
-import pathlib
 
 import numpy as np
-from fill_ablation import _summary
+import point_ablation
 
-from jaxsc import atomic, completion
+from jaxsc import completion
 from jaxsc.completion import methods
-from jaxsc.evaluation import metrics, views
+from jaxsc.evaluation import views
 from jaxsc.types import PointCloud
 
 MODELS = (("trinary", "trinary"), ("binary", "gradient"))
@@ -83,18 +81,9 @@ def _view_rows(model, method: str, args) -> list[dict]:
         count = int(batch.counts[i])
         occupied = np.asarray(regions.occupied)[i, :count]
         uncertain = np.asarray(regions.uncertain)[i, :count]
-        values = metrics.view_metrics(element["labels"], occupied, uncertain)
-        values.update(metrics.handle_coverage(
-          element["labels"], element["handle"], occupied, uncertain))
-        rows.append({"pass": name, "handle_view": views.handle_view(element),
-                     **{k: float(v) for k, v in values.items()}})
+        rows.append({"pass": name, **point_ablation.view_values(
+          element, occupied, uncertain)})
   return rows
-
-
-def _uncertain_iou(rows: list[dict]) -> float:
-  values = [r["uncertain/iou"] for r in rows
-            if np.isfinite(r.get("uncertain/iou", np.nan))]
-  return float(np.mean(values)) if values else float("nan")
 
 
 def main() -> None:
@@ -111,8 +100,9 @@ def main() -> None:
     for pass_name in PASSES:
       chosen = [r for r in rows if r["pass"] == pass_name]
       table.append({"model": f"{name} ({method})", "pass": pass_name,
-                    **_summary(chosen),
-                    "uncertain_iou": _uncertain_iou(chosen)})
+                    **point_ablation.summary(chosen),
+                    "uncertain_iou": point_ablation.mean(chosen,
+                                                         "uncertain/iou")})
       print(table[-1], flush=True)
   lines = [f"Validation split ({args.split}), {table[0]['views']} views, "
            "novel-instance protocol, each model at its `iou` pair "
@@ -129,11 +119,7 @@ def main() -> None:
       f"{100 * e['uncertain_iou']:.1f} | "
       f"{100 * e['visible_handle_recall']:.1f} | "
       f"{100 * e['hidden_handle_recall']:.1f} |")
-  out = pathlib.Path(args.output)
-  atomic.write_text(out, "\n".join(lines) + "\n")
-  atomic.write_text(out.with_suffix(".json"), json.dumps(table, indent=1)
-                    + "\n")
-  print(f"wrote {out}")
+  point_ablation.write_tables(args.output, lines, table)
 
 
 if __name__ == "__main__":
