@@ -65,6 +65,9 @@ def get_config(arg=None):
   # Share of each view's queries drawn inside the object's handle (0: all
   # drawn alike, as the paper); a handle's thin section gets few.
   config.data.handle_queries = 0.0
+  # Stretch each training view along the up axis by exp(u), u ~ U(-x, x)
+  # (0: as rendered), for height / diameter ratios beyond the dataset's.
+  config.data.stretch = 0.0
   config.data.augment = True         # Algorithm 1's noise (train and val)
   config.data.read_threads = 2       # grain reading threads
   config.data.num_workers = 0        # grain worker processes; 0 in-process
@@ -103,6 +106,11 @@ def get_config(arg=None):
   # model_best.npz). Its model config must be `config.model`'s. Only a new
   # run reads it; a resumed run continues from its checkpoint.
   config.train.init_from = ""
+  # With init_from: leave the decoder's output layer freshly initialised and
+  # load everything else, so that a model with another head (a binary one
+  # from a trinary one's features) can start from it; model.num_classes
+  # may then differ from the file's.
+  config.train.init_new_head = False
   # Pretrained box flow (realnvp.py's model_best.npz), for the VAE only.
   config.train.flow_params = ""
   # Largest shift of each box corner coordinate when pretraining the flow

@@ -4,6 +4,7 @@ Training:
 
   MapDataset.source(ViewSource) -> .seed -> .shuffle -> .repeat
     -> .random_map(AugmentCloud)     Algorithm 1's noise, camera frame
+    [-> .random_map(StretchView)]    height / width ratio drawn anew
     -> .random_map(ResampleCloud)    exactly n points (+ mask when fewer)
     -> .map(ToNetFrame)              gravity-aligned, input-bbox normalised
     -> .random_map(SampleQueries)    crop to the net cube, m points, labels
@@ -68,6 +69,10 @@ class PipelineConfig:
       replacement when there are fewer), for objects with a known handle:
       a handle's thin section holds few uniform queries. 0 (default)
       draws every query alike.
+    stretch: stretches each view's scene (cloud and queries alike) along
+      the up axis by exp(u), u ~ U(-stretch, stretch), so that the net
+      sees height / diameter ratios beyond the dataset's; 0 (default)
+      leaves views as rendered.
     num_epochs: passes over the split; None repeats forever.
     read_threads: grain reading threads per process.
     workers: grain worker processes (`mp_prefetch`); 0 = none.
@@ -83,6 +88,7 @@ class PipelineConfig:
   candidates: int = 5
   seed: int = 0
   handle_fraction: float = 0.0
+  stretch: float = 0.0
   num_epochs: int | None = None
   read_threads: int = 2
   workers: int = 0
@@ -97,6 +103,9 @@ class PipelineConfig:
     if not 0 <= self.handle_fraction < 1:
       raise ValueError(f"PipelineConfig.handle_fraction must lie in [0, 1),"
                        f" got {self.handle_fraction}")
+    if not 0 <= self.stretch <= 1:
+      raise ValueError(f"PipelineConfig.stretch must lie in [0, 1], got "
+                       f"{self.stretch}")
 
 
 class ViewSource:
@@ -142,6 +151,30 @@ class AugmentCloud(grain.transforms.RandomMap):
                                    self.config)
     cloud = cameras.apply_transform(element["camera_to_gravity"], points)
     return {**element, "cloud": cloud.astype(np.float32)}
+
+
+class StretchView(grain.transforms.RandomMap):
+  """Scales a view's gravity frame along its up axis (z), points and
+  object pose alike.
+
+  An affine map of the whole scene keeps every label exact (a query is in
+  the solid iff its image is in the image of the solid) and keeps the
+  uncertain labels too: the pose ambiguity is a set of turns about the up
+  axis, which commute with this scaling. Lines stay lines, so the cloud is
+  still what a pinhole camera (at the camera centre's image) would see of
+  the stretched object. The net frame then normalises the cloud as usual.
+  """
+
+  def __init__(self, stretch: float):
+    self.stretch = stretch
+
+  def random_map(self, element: dict, rng: np.random.Generator) -> dict:
+    factor = float(np.exp(rng.uniform(-self.stretch, self.stretch)))
+    scale = np.diag([1.0, 1.0, factor, 1.0])
+    return {**element,
+            "cloud": (element["cloud"] * np.float32([1, 1, factor])
+                      ).astype(np.float32),
+            "object_to_gravity": scale @ element["object_to_gravity"]}
 
 
 class ResampleCloud(grain.transforms.RandomMap):
@@ -328,8 +361,10 @@ def training_dataset(root: str, protocol: str = "novel_view",
         .seed(config.seed)
         .shuffle()
         .repeat(config.num_epochs)
-        .random_map(AugmentCloud(config.augment))
-        .random_map(ResampleCloud(config.num_points))
+        .random_map(AugmentCloud(config.augment)))
+  if config.stretch > 0:  # leaves the stream of stretch=0 as it was
+    ds = ds.random_map(StretchView(config.stretch))
+  ds = (ds.random_map(ResampleCloud(config.num_points))
         .map(ToNetFrame())
         .random_map(SampleQueries(config))
         .map(pack))

@@ -202,6 +202,8 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
   query_kinds(config)
   _require(0 <= d.handle_queries < 1, f"config.data.handle_queries must lie "
            f"in [0, 1), got {d.handle_queries}")
+  _require(0 <= d.stretch <= 1, f"config.data.stretch must lie in [0, 1], "
+           f"got {d.stretch}")
   _require(t.box_jitter >= 0, "config.train.box_jitter must be >= 0")
   _require(t.voxel_targets in VOXEL_TARGETS, f"config.train.voxel_targets "
            f"must be one of {VOXEL_TARGETS}, got {t.voxel_targets!r}")
@@ -214,6 +216,8 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
              f"{t.flow_params!r} does not exist")
   if t.init_from:
     init_model_path(config)
+  _require(bool(t.init_from) or not t.init_new_head,
+           "config.train.init_new_head needs config.train.init_from")
   if d.source == "views":
     _check_dataset(d.directory)
 

@@ -89,6 +89,7 @@ def pipeline_config(config, batch_size: int):
     trinary=config.model.num_classes == 3,
     augment=augment.AugmentConfig() if d.augment else None,
     seed=config.seed, handle_fraction=d.handle_queries,
+    stretch=d.stretch,
     read_threads=d.read_threads, workers=d.num_workers)
 
 

@@ -128,20 +128,24 @@ def _initial_state(config, tx, mesh) -> state.TrainState:
 def _load_trained(config, model: nnx.Module) -> None:
   """Gives a freshly built `model` the trained parameters (and batch
   statistics) of `config.train.init_from`, after checking that the file's
-  model is the one `config.model` describes."""
+  model is the one `config.model` describes. With
+  `config.train.init_new_head`, the decoder's output layer keeps its fresh
+  values and `num_classes` may differ."""
   path = config_lib.init_model_path(config)
   try:
     trained, trained_config = params_io.load_model(path)
   except ValueError as err:
     raise config_lib.ConfigError(f"config.train.init_from: {err}") from None
+  new_head = config.train.init_new_head
   run_config = checkpoint.config_dict(config.model)
   # Layer sizes may be spelt in part (defaults left out); the arrays'
-  # shapes compare them below.
+  # shapes compare them below. A new head may have another class count.
+  free = {"sizes"} | ({"num_classes"} if new_head else set())
   differing = [
     f"--config.model.{key}={trained_config.get(key)} (the run has "
     f"{run_config.get(key)!r})"
     for key in sorted(set(run_config) | set(trained_config))
-    if key != "sizes" and run_config.get(key) != trained_config.get(key)]
+    if key not in free and run_config.get(key) != trained_config.get(key)]
   if differing:
     raise config_lib.ConfigError(
       f"config.train.init_from {path}: the file holds another model; to "
@@ -149,6 +153,14 @@ def _load_trained(config, model: nnx.Module) -> None:
   kinds = (nnx.Param, nnx.BatchStat)
   fresh = _shapes(nnx.state(model, *kinds))
   loaded = _shapes(nnx.state(trained, *kinds))
+  if new_head:
+    head = [k for k in fresh if k.startswith(_HEAD)]
+    if not head:
+      raise config_lib.ConfigError(
+        f"config.train.init_new_head: a {config.model.arch} model has no "
+        f"output layer {_HEAD.rstrip('/')} to leave fresh")
+    fresh = {k: v for k, v in fresh.items() if not k.startswith(_HEAD)}
+    loaded = {k: v for k, v in loaded.items() if not k.startswith(_HEAD)}
   if fresh != loaded:
     name = next(k for k in sorted(set(fresh) | set(loaded))
                 if fresh.get(k) != loaded.get(k))
@@ -157,8 +169,41 @@ def _load_trained(config, model: nnx.Module) -> None:
       f"{loaded.get(name, 'absent')}, config.model's is "
       f"{fresh.get(name, 'absent')}; the file's model config is "
       f"{trained_config}")
-  nnx.update(model, *nnx.state(trained, *kinds))
-  logging.warning("initialised from the trained model %s", path)
+  for kind in kinds:
+    values = nnx.to_pure_dict(nnx.state(trained, kind))
+    if new_head:
+      values = _without_head(values)
+    nnx.update(model, _merged(nnx.state(model, kind), values))
+  logging.warning("initialised from the trained model %s%s", path,
+                  " (output layer fresh)" if new_head else "")
+
+
+# The decoder's last layer, the one whose width is the class count.
+_HEAD = "decoder/fc_out/"
+
+
+def _without_head(values: dict) -> dict:
+  """A pure state dict without the decoder's output layer."""
+  decoder = {k: v for k, v in values.get("decoder", {}).items()
+             if k != "fc_out"}
+  return {**values, "decoder": decoder} if "decoder" in values else values
+
+
+def _merged(target: nnx.State, values: dict) -> nnx.State:
+  """`target` with the leaves `values` holds (a pure dict that may leave
+  some out) put in."""
+  merged = nnx.to_pure_dict(target)
+
+  def put(into: dict, source: dict) -> None:
+    for key, value in source.items():
+      if isinstance(value, dict):
+        put(into[key], value)
+      else:
+        into[key] = value
+
+  put(merged, values)
+  nnx.replace_by_pure_dict(target, merged)
+  return target
 
 
 def _shapes(states) -> dict[str, tuple]:

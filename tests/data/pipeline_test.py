@@ -5,6 +5,8 @@ import itertools
 
 import numpy as np
 import pytest
+import scipy.spatial
+import trimesh
 
 from jaxsc import types
 from jaxsc.data import dataset, generation, objects, pipeline, queries
@@ -230,3 +232,40 @@ def test_a_share_of_the_queries_drawn_inside_the_handle(root):
     assert (gap.min(axis=1) < 1e-5).mean() < 0.05
   with pytest.raises(ValueError, match="handle_fraction"):
     pipeline.PipelineConfig(handle_fraction=1.0)
+
+
+def test_a_stretched_view_keeps_cloud_queries_and_labels_consistent(root):
+  config = dataclasses.replace(_CONFIG, augment=None, trinary=False,
+                               stretch=0.3)
+  source = pipeline.ViewSource(root, dataset.Dataset(root).split(
+    "novel_view", "train"))
+  factors = []
+  for i in range(3):
+    rng = np.random.default_rng(i)
+    plain = pipeline.AugmentCloud(None).random_map(source[i], rng)
+    element = pipeline.StretchView(config.stretch).random_map(plain, rng)
+    factor = element["cloud"][:, 2] / plain["cloud"][:, 2]
+    np.testing.assert_allclose(factor, factor[0], rtol=1e-5)
+    np.testing.assert_array_equal(element["cloud"][:, :2],
+                                  plain["cloud"][:, :2])
+    factors.append(factor[0])
+    element = pipeline.ToNetFrame().map(pipeline.ResampleCloud(
+      config.num_points).random_map(element, rng))
+    drawn = pipeline.SampleQueries(config).random_map(element, rng)
+    # The object, stretched by the view's own transform, is the truth of
+    # both its cloud (on its surface) and its labels.
+    mesh = objects.make_shape(dataset.Dataset(root).manifest["sources"][
+      element["object"]]).mesh.copy()
+    to_net = np.diag([1 / element["scale"]] * 3 + [1.0])
+    to_net[:3, 3] = -element["center"] / element["scale"]
+    mesh.apply_transform(to_net @ element["object_to_gravity"])
+    inside = OccupancyOracle(mesh).contains(drawn["net_queries"])
+    np.testing.assert_array_equal(inside, drawn["labels"] == 1)
+    surface = scipy.spatial.cKDTree(trimesh.sample.sample_surface(
+      mesh, 200_000, seed=0)[0])
+    distance, _ = surface.query(element["cloud"][element["mask"]])
+    assert distance.max() < 0.01
+  assert np.ptp(np.log(factors)) > 0.05
+  assert all(abs(np.log(f)) <= 0.3 for f in factors)
+  with pytest.raises(ValueError, match="stretch"):
+    pipeline.PipelineConfig(stretch=1.5)

@@ -165,6 +165,37 @@ class LoopTest(absltest.TestCase):
     self.assertFalse(np.array_equal(jax.tree.leaves(unseeded.params)[0],
                                     want[0]))
 
+  def test_a_new_head_keeps_every_other_trained_layer(self):
+    self._fast_compile()
+    path = os.path.join(self._workdir(), "trinary.npz")
+    trinary = config_lib.load_config(_TINY + ":trinary=true", _SHORT).model
+    params_io.save_params(path, trinary, nnx.state(
+      factory.make_model(trinary, rngs=nnx.Rngs(1))))
+    trained = nnx.to_flat_state(nnx.state(
+      params_io.load_model(path)[0], nnx.Param))
+    config = config_lib.load_config(_TINY, {
+      **_SHORT, "seed": 5, "train.init_from": path,
+      "train.init_new_head": True})
+    fresh = loop._initial_state(config, state.make_optimizer(config.train),
+                                parallel.make_mesh(1))
+    model = factory.make_model(config.model, rngs=nnx.Rngs(5))
+    nnx.update(model, jax.device_get(fresh.params))
+    got = dict(nnx.to_flat_state(nnx.state(model, nnx.Param)))
+    seeded = dict(nnx.to_flat_state(nnx.state(factory.make_model(
+      config.model, rngs=nnx.Rngs(5)), nnx.Param)))
+    head = [k for k in got if k[:2] == ("decoder", "fc_out")]
+    self.assertLen(head, 2)
+    self.assertEqual(got[("decoder", "fc_out", "kernel")].value.shape[-1], 1)
+    for key in head:  # the binary head: the seed's fresh values
+      np.testing.assert_array_equal(got[key].value, seeded[key].value)
+    for key, value in trained:
+      if key[:2] != ("decoder", "fc_out"):
+        np.testing.assert_array_equal(got[key].value, value.value)
+    self.assertGreater(len(got), len(head) + 4)
+    with self.assertRaisesRegex(config_lib.ConfigError,
+                                "init_new_head needs .*init_from"):
+      config_lib.load_config(_TINY, {**_SHORT, "train.init_new_head": True})
+
   def test_init_from_refuses_a_file_of_another_model(self):
     self._fast_compile()
     source = self._workdir()
