@@ -12,6 +12,11 @@ A user who set JAX's own `JAX_COMPILATION_CACHE_DIR` keeps it. The cache is
 trusted code (JAX loads executables from it), so it lives in the user's own
 folder, created private.
 
+Beside it, in `<folder>-programs`, the traced programs themselves
+(`jaxsc.completion.programs`): a warm process loads those instead of
+tracing the encoder and the fields again, then their compilations from the
+cache. The same switch turns both off.
+
 Entries are keyed by the program, the jax and jaxlib versions, the backend
 and the XLA flags, so an upgrade only misses. An entry that cannot be read
 (a truncated file) is compiled afresh by JAX itself; `enable` turns its
@@ -130,7 +135,8 @@ def _quiet_jax_warnings(path: pathlib.Path) -> None:
 
 def enable(environ: Mapping[str, str] | None = None
            ) -> pathlib.Path | None:
-  """Turns the persistent compilation cache on for this process.
+  """Turns the persistent compilation cache (and the store of traced
+  programs beside it) on for this process.
 
   Call it before the first compilation (a cache set later still serves the
   programs compiled after).
@@ -156,4 +162,12 @@ def enable(environ: Mapping[str, str] | None = None
   # -1: no size floor, and JAX may not raise one for its filesystem.
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
   _quiet_jax_warnings(path)
+  from jaxsc.completion import programs
+
+  programs.enable(programs_dir(path))
   return path
+
+
+def programs_dir(path: pathlib.Path) -> pathlib.Path:
+  """The stored programs' folder beside the cache folder `path`."""
+  return path.with_name(path.name + "-programs")

@@ -27,6 +27,7 @@ it, a training run's `config.json` beside the file gives `num_points`.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import functools
 import hashlib
 import json
@@ -180,7 +181,8 @@ class Model:
     from jaxsc.models import kernels, occupancy
 
     # The backend's kernels (on CPU the layers as built).
-    kernels.apply(module, kernels.for_backend())
+    self._kernels = kernels.for_backend()
+    kernels.apply(module, self._kernels)
     self.functions, self.params = occupancy.occupancy_functions(module)
     self.config = dict(config)
     self.path = pathlib.Path(path)
@@ -270,13 +272,39 @@ class Model:
     return sidecar.operating_points(self.metadata, self._sidecar)
 
   def fields(self, settings: Settings) -> methods.RegionFields:
-    """The jitted fields of a method, built once per thresholds."""
+    """The jitted fields of a method, built once per thresholds (and
+    stored traced where `programs.enable` set a store)."""
     key = (settings.method, settings.threshold, settings.uncertain_threshold)
     if key not in self._fields:
-      self._fields[key] = methods.region_fields(
+      fields = methods.region_fields(
         self.functions, *key,
         num_samples=self.num_samples, gradient_of=self.gradient_of)
+      from jaxsc.completion import programs
+
+      store = programs.current()
+      if store is not None:
+        fields = self._stored(store, fields, key)
+      self._fields[key] = fields
     return self._fields[key]
+
+  def _stored(self, store,
+              fields: methods.RegionFields, key: tuple
+              ) -> methods.RegionFields:
+    """`fields` with each function called through `store` (a
+    `programs.ProgramStore`)."""
+    # Everything the functions close over: the weights, the metadata that
+    # sets the sampling and the gradient, the method and its thresholds,
+    # the kernels.
+    context = json.dumps({
+      "model": self._digest, "config": self.config,
+      "metadata": self.metadata, "num_samples": self.num_samples,
+      "gradient_of": self.gradient_of, "fields": [repr(v) for v in key],
+      "kernels": repr(self._kernels)}, sort_keys=True)
+    names = ("prepare", "occupied", "uncertain", "statistic", "outputs",
+             "both", "select")
+    return dataclasses.replace(fields, **{
+      name: store.wrap(getattr(fields, name), name, context)
+      for name in names if getattr(fields, name) is not None})
 
   def complete(self, points=None, *, depth=None, intrinsics=None, mask=None,
                camera_to_world=None, gravity=None, units: str = "m",

@@ -87,9 +87,17 @@ def runs(inputs, tmp_path_factory):
   cold = _complete(inputs, folder / "cold", str(cache))
   entries = {path.name: path.stat().st_mtime_ns
              for path in _entries(cache)}
+  programs = _programs(cache)
   warm = _complete(inputs, folder / "warm", str(cache))
   return {"off": off, "cold": cold, "warm": warm, "cache": cache,
-          "entries": entries}
+          "entries": entries, "programs": programs}
+
+
+def _programs(cache: pathlib.Path) -> dict[str, int]:
+  """The stored traced programs beside `cache`, with their mtimes."""
+  folder = compile_cache.programs_dir(cache)
+  return {path.name: path.stat().st_mtime_ns
+          for path in sorted(folder.glob("*.jaxexport"))}
 
 
 def test_second_process_loads_programs_from_the_cache(runs):
@@ -102,6 +110,10 @@ def test_second_process_loads_programs_from_the_cache(runs):
           < runs["cold"]["result"]["timings_s"]["encode"])
   _same_output(runs["warm"], runs["cold"])
   _same_output(runs["cold"], runs["off"])
+  # The encoder and the fields were stored traced by the first process and
+  # read, not traced and written again, by the second.
+  assert len(runs["programs"]) >= 2
+  assert _programs(runs["cache"]) == runs["programs"]
   for run in ("off", "cold", "warm"):
     assert "warning" not in runs[run]["stderr"]
 

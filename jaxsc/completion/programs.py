@@ -1,0 +1,222 @@
+"""Traced programs kept on disk, so that a new process skips tracing.
+
+JAX's persistent compilation cache saves a process the compilation of a
+program, not its tracing and lowering: a warm `jaxsc complete` still spent
+about 1.3 s tracing the encoder and the fields and lowering them. A
+`ProgramStore` keeps each program it has traced as a `jax.export`
+artifact (StableHLO in a flatbuffer: data, never unpickled) and, in a
+later process, calls the stored program instead of tracing the Python
+function again; its compilation still comes from JAX's cache.
+
+A stored program is only valid for the code, model, settings and input
+shapes that traced it, and a stale one would silently compute something
+else. So its file name is a digest of all of them:
+- `context`: what the caller says fixes the function (the model file's
+  digest, its metadata, the method and thresholds, the kernels), plus the
+  source of every jaxsc module, the jax and jaxlib versions, the backend,
+  its device kind, and the JAX settings that change tracing;
+- the program's name and the tree structure, shapes and dtypes of the
+  arguments of the call.
+A call under a JAX transformation (tracer arguments), a call with arrays
+placed on other devices than the default one (a sharded batch) and a
+program whose outputs cannot be serialized run the function as before. A file that does not deserialize is removed and
+the program traced again.
+
+Only `jaxsc.cli` turns a store on (`enable`), beside the compilation
+cache; a library user's process never writes one unless asked.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import pathlib
+import sys
+import tempfile
+from collections.abc import Callable
+
+import jax
+import numpy as np
+from jax import export
+
+from jaxsc import types
+
+SUFFIX = ".jaxexport"
+# JAX settings that change what a function traces to.
+_TRACE_SETTINGS = ("jax_enable_x64", "jax_default_prng_impl",
+                   "jax_threefry_partitionable", "jax_default_matmul_precision",
+                   "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion")
+_store: ProgramStore | None = None
+
+
+def _register_types() -> None:
+  """Lets `jax.export` serialize outputs holding jaxsc's typed pytrees
+  (dataclasses without static fields: their tree node has no aux data)."""
+  for cls in (types.PointCloud, types.FeatureField, types.Lattice):
+    try:
+      export.register_pytree_node_serialization(
+        cls, serialized_name=f"jaxsc.types.{cls.__name__}",
+        serialize_auxdata=lambda aux: b"",
+        deserialize_auxdata=lambda data: ())
+    except ValueError:  # registered already (a reloaded module)
+      pass
+
+
+_register_types()
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+  """sha256 of every jaxsc module's source, path by path."""
+  root = pathlib.Path(__file__).parents[1]
+  digest = hashlib.sha256()
+  for path in sorted(root.rglob("*.py")):
+    digest.update(str(path.relative_to(root)).encode() + b"\0")
+    digest.update(path.read_bytes() + b"\0")
+  return digest.hexdigest()
+
+
+def _environment() -> str:
+  """What besides the code and the caller's context fixes a trace."""
+  import jaxlib
+
+  device = jax.devices()[0]
+  settings = {name: str(getattr(jax.config, name, None))
+              for name in _TRACE_SETTINGS}
+  return json.dumps({"jax": jax.__version__, "jaxlib": jaxlib.__version__,
+                     "backend": jax.default_backend(),
+                     "device": device.device_kind, "settings": settings,
+                     "code": code_digest()}, sort_keys=True)
+
+
+def _plain(leaves) -> bool:
+  """Whether a call's arguments suit a stored one-device program: no
+  tracer (a call under a transformation) and no array placed anywhere but
+  on the default device (sharded batches)."""
+  default = jax.devices()[0]
+  for leaf in leaves:
+    if isinstance(leaf, jax.core.Tracer):
+      return False
+    if isinstance(leaf, jax.Array) and leaf.sharding.device_set != {default}:
+      return False
+  return True
+
+
+def _signature(tree, leaves) -> str:
+  avals = [jax.typeof(leaf) for leaf in leaves]
+  return f"{tree}|" + ";".join(
+    f"{a.str_short()}{'w' if getattr(a, 'weak_type', False) else ''}"
+    for a in avals)
+
+
+class ProgramStore:
+  """A folder of exported programs (module docstring).
+
+  Args:
+    folder: where the programs go; created private.
+  """
+
+  def __init__(self, folder: str | os.PathLike):
+    self.folder = pathlib.Path(folder)
+    self.loaded = 0    # programs read from the folder by this process
+    self.exported = 0  # programs traced and written by this process
+
+  def wrap(self, fn: Callable, name: str, context: str) -> Callable:
+    """`fn` (a pure function of array pytrees, returning arrays and
+    jaxsc's typed pytrees) as a callable that traces once per input
+    structure and shapes, ever, instead of once per process.
+
+    Args:
+      fn: the function, usually already `jax.jit`-ed.
+      name: names the program within `context`.
+      context: a string fixing everything `fn` closes over.
+
+    Returns:
+      A function with `fn`'s signature and results.
+    """
+    prefix = f"{_environment()}|{context}|{name}|"
+    programs: dict[str, Callable] = {}
+
+    def call(*args):
+      leaves, tree = jax.tree.flatten(args)
+      if not _plain(leaves):
+        return fn(*args)
+      signature = _signature(tree, leaves)
+      program = programs.get(signature)
+      if program is None:
+        program = self._program(fn, prefix + signature, tree, leaves)
+        programs[signature] = program
+      return program(*leaves)
+
+    return call
+
+  def _program(self, fn: Callable, key: str, tree, leaves) -> Callable:
+    """The stored program of `key`, else `fn` exported (and stored)."""
+    path = self.folder / (hashlib.sha256(key.encode()).hexdigest() + SUFFIX)
+    exported = self._read(path)
+    if exported is None:
+
+      def flat(*leaves):
+        return fn(*jax.tree.unflatten(tree, leaves))
+
+      specs = [jax.ShapeDtypeStruct(np.shape(leaf), jax.typeof(leaf).dtype,
+                                    weak_type=jax.typeof(leaf).weak_type)
+               for leaf in leaves]
+      exported = export.export(jax.jit(flat))(*specs)
+      self._write(path, exported)
+    else:
+      self.loaded += 1
+    return jax.jit(exported.call)
+
+  def _read(self, path: pathlib.Path) -> export.Exported | None:
+    try:
+      data = path.read_bytes()
+    except OSError:
+      return None
+    try:
+      return export.deserialize(bytearray(data))
+    except Exception as err:  # noqa: BLE001 - flatbuffers' own errors
+      _warn(f"stored program {path} does not read ({type(err).__name__}); "
+            f"traced afresh")
+      path.unlink(missing_ok=True)
+      return None
+
+  def _write(self, path: pathlib.Path, exported: export.Exported) -> None:
+    """Writes `exported` under a temporary name and renames it, so that a
+    reader never sees half a file; a program that cannot be serialized
+    or a folder that cannot be written only costs the next process a
+    trace."""
+    try:
+      data = exported.serialize()
+    except (TypeError, ValueError, NotImplementedError):
+      return
+    try:
+      self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+      with tempfile.NamedTemporaryFile(dir=self.folder, suffix=".tmp",
+                                       delete=False) as f:
+        f.write(data)
+      os.replace(f.name, path)
+    except OSError as err:
+      _warn(f"cannot store a program in {self.folder} "
+            f"({err.strerror or err})")
+      return
+    self.exported += 1
+
+
+def _warn(text: str) -> None:
+  print(f"jaxsc: warning: {text}", file=sys.stderr)
+
+
+def enable(folder: str | os.PathLike | None) -> ProgramStore | None:
+  """Makes models loaded from now on in this process use a store in
+  `folder` (None turns it off). Returns the store."""
+  global _store
+  _store = None if folder is None else ProgramStore(folder)
+  return _store
+
+
+def current() -> ProgramStore | None:
+  """The store `enable` set, or None."""
+  return _store

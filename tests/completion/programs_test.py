@@ -1,0 +1,147 @@
+"""Tests of `jaxsc.completion.programs`: traced programs stored on disk
+give a later process (here, a new store on the same folder) the same
+results without tracing again, and never a stale program."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsc import types
+from jaxsc.completion import programs
+
+_TRACES = []
+
+
+def _encode(weights, cloud: types.PointCloud, key):
+  _TRACES.append(1)  # runs once per trace, never for a stored program
+  noise = jax.random.uniform(key, cloud.points.shape[:-1] + (1,))
+  features = jnp.where(cloud.mask[..., None], cloud.points @ weights + noise,
+                       0.0)
+  return types.FeatureField(xy=features, yz=features.sum(-1))
+
+
+def _inputs(n: int = 5):
+  rng = np.random.default_rng(0)
+  cloud = types.PointCloud(points=rng.normal(size=(2, n, 3)).astype(
+    np.float32), mask=np.arange(n) < n - 1)
+  return (rng.normal(size=(3, 4)).astype(np.float32), cloud,
+          jax.random.key(3))
+
+
+def _same(a, b) -> None:
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+  assert jax.tree.structure(a) == jax.tree.structure(b)
+
+
+def test_a_new_store_on_the_folder_reads_the_program_instead_of_tracing(
+    tmp_path):
+  plain = jax.jit(_encode)(*_inputs())
+  first = programs.ProgramStore(tmp_path)
+  got = first.wrap(jax.jit(_encode), "encode", "model a")(*_inputs())
+  _same(got, plain)
+  assert (first.exported, first.loaded) == (1, 0)
+  assert len(list(tmp_path.glob("*" + programs.SUFFIX))) == 1
+  _TRACES.clear()
+  second = programs.ProgramStore(tmp_path)
+  again = second.wrap(jax.jit(_encode), "encode", "model a")
+  _same(again(*_inputs()), plain)
+  _same(again(*_inputs()), plain)
+  assert (second.exported, second.loaded) == (1 - 1, 1)
+  assert not _TRACES
+
+
+def test_other_shapes_contexts_and_names_are_other_programs(tmp_path):
+  store = programs.ProgramStore(tmp_path)
+  store.wrap(jax.jit(_encode), "encode", "model a")(*_inputs())
+  store.wrap(jax.jit(_encode), "encode", "model a")(*_inputs(7))
+  store.wrap(jax.jit(_encode), "encode", "model b")(*_inputs())
+  store.wrap(jax.jit(_encode), "prepare", "model a")(*_inputs())
+  assert store.exported == 4
+  assert len(list(tmp_path.glob("*" + programs.SUFFIX))) == 4
+  # What changes a trace without changing the caller's context: the code.
+  assert len(programs.code_digest()) == 64
+
+
+def test_an_unreadable_program_is_removed_and_traced_again(tmp_path,
+                                                           capsys):
+  programs.ProgramStore(tmp_path).wrap(jax.jit(_encode), "encode", "m")(
+    *_inputs())
+  (path,) = tmp_path.glob("*" + programs.SUFFIX)
+  data = path.read_bytes()
+  path.write_bytes(data[:len(data) // 3])
+  store = programs.ProgramStore(tmp_path)
+  _same(store.wrap(jax.jit(_encode), "encode", "m")(*_inputs()),
+        jax.jit(_encode)(*_inputs()))
+  assert (store.exported, store.loaded) == (1, 0)
+  assert "does not read" in capsys.readouterr().err
+  # Written whole again: the next store reads it.
+  third = programs.ProgramStore(tmp_path)
+  third.wrap(jax.jit(_encode), "encode", "m")(*_inputs())
+  assert (third.exported, third.loaded) == (0, 1)
+
+
+def test_calls_under_a_transformation_run_the_function_itself(tmp_path):
+  store = programs.ProgramStore(tmp_path)
+  wrapped = store.wrap(jax.jit(_encode), "encode", "m")
+  weights, cloud, key = _inputs()
+  inner = jax.jit(lambda w: wrapped(w, cloud, key).yz.sum())(weights)
+  grad = jax.grad(lambda w: wrapped(w, cloud, key).yz.sum())(weights)
+  assert np.isfinite(float(inner)) and grad.shape == weights.shape
+  assert store.exported == 0
+
+
+def test_enable_sets_the_store_models_use(tmp_path):
+  try:
+    store = programs.enable(tmp_path)
+    assert programs.current() is store and store.folder == tmp_path
+  finally:
+    programs.enable(None)
+  assert programs.current() is None
+
+
+@pytest.fixture
+def model(tmp_path):
+  import completion_helpers
+
+  from jaxsc.completion import model as model_lib
+
+  path = completion_helpers.write_random_model(
+    tmp_path / "tiny.npz", completion_helpers.tiny_config(3),
+    metadata={"num_points": 256})
+  return lambda: model_lib._load_model.__wrapped__(str(path), "tiny", ())
+
+
+def test_a_model_completes_alike_through_stored_programs(model, tmp_path):
+  import completion_helpers
+
+  view = completion_helpers.mug_view()[1]
+  options = dict(points=view.points_cam, resolution=32)
+  plain = model().complete(**options)
+  try:
+    first = programs.enable(tmp_path / "programs")
+    stored = model().complete(**options)
+    second = programs.enable(tmp_path / "programs")
+    again = model().complete(**options)
+  finally:
+    programs.enable(None)
+  assert first.exported >= 2 and first.loaded == 0
+  assert second.exported == 0 and second.loaded == first.exported
+  for result in (stored, again):
+    np.testing.assert_array_equal(result.occupied_field,
+                                  plain.occupied_field)
+    np.testing.assert_array_equal(result.uncertain_field,
+                                  plain.uncertain_field)
+    np.testing.assert_array_equal(result.labels, plain.labels)
+
+
+def test_arrays_on_other_devices_run_the_function_itself(tmp_path):
+  store = programs.ProgramStore(tmp_path)
+  wrapped = store.wrap(jax.jit(_encode), "encode", "m")
+  weights, cloud, key = _inputs()
+  other = jax.devices()[-1]
+  assert other != jax.devices()[0]  # conftest's 4 host devices
+  moved = jax.device_put((weights, cloud), other)
+  _same(wrapped(*moved, key), jax.jit(_encode)(*moved, key))
+  assert store.exported == 0
