@@ -104,11 +104,18 @@ def _plain(leaves) -> bool:
   return True
 
 
-def _signature(tree, leaves) -> str:
-  avals = [jax.typeof(leaf) for leaf in leaves]
+def _aval(leaf) -> jax.ShapeDtypeStruct:
+  """A leaf's shape, dtype and weak type, hashable."""
+  if isinstance(leaf, np.ndarray):
+    return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype)
+  aval = jax.typeof(leaf)
+  return jax.ShapeDtypeStruct(aval.shape, aval.dtype,
+                              weak_type=aval.weak_type)
+
+
+def _signature(tree, avals) -> str:
   return f"{tree}|" + ";".join(
-    f"{a.str_short()}{'w' if getattr(a, 'weak_type', False) else ''}"
-    for a in avals)
+    f"{a.dtype}{list(a.shape)}{'w' if a.weak_type else ''}" for a in avals)
 
 
 class ProgramStore:
@@ -143,16 +150,19 @@ class ProgramStore:
       leaves, tree = jax.tree.flatten(args)
       if not _plain(leaves):
         return fn(*args)
-      signature = _signature(tree, leaves)
-      program = programs.get(signature)
+      # A cheap key per call (the string signature costs a millisecond on
+      # a model's hundred parameters); the string only names the file.
+      avals = tuple(map(_aval, leaves))
+      program = programs.get((tree, avals))
       if program is None:
-        program = self._program(fn, prefix + signature, tree, leaves)
-        programs[signature] = program
+        program = self._program(fn, prefix + _signature(tree, avals), tree,
+                                avals)
+        programs[(tree, avals)] = program
       return program(*leaves)
 
     return call
 
-  def _program(self, fn: Callable, key: str, tree, leaves) -> Callable:
+  def _program(self, fn: Callable, key: str, tree, avals) -> Callable:
     """The stored program of `key`, else `fn` exported (and stored)."""
     path = self.folder / (hashlib.sha256(key.encode()).hexdigest() + SUFFIX)
     exported = self._read(path)
@@ -161,10 +171,7 @@ class ProgramStore:
       def flat(*leaves):
         return fn(*jax.tree.unflatten(tree, leaves))
 
-      specs = [jax.ShapeDtypeStruct(np.shape(leaf), jax.typeof(leaf).dtype,
-                                    weak_type=jax.typeof(leaf).weak_type)
-               for leaf in leaves]
-      exported = export.export(jax.jit(flat))(*specs)
+      exported = export.export(jax.jit(flat))(*avals)
       self._write(path, exported)
     else:
       self.loaded += 1
