@@ -4,7 +4,11 @@
 imports, model load, compilation, completion of one PLY (128^3
 multiresolution) and every output file, as a first run on a machine.
 `complete_process_warm_s`: the same again, a second process finding the
-programs in the cache (`jaxsc.cli.compile_cache`), as every later run.
+programs in the cache (`jaxsc.cli.compile_cache`), traced and compiled, as
+every later run. `complete_process_warm_traced_s`: a warm process with
+the compilation cache only (`JAXSC_STORED_PROGRAMS=off`: every program
+traced again, as before the stored programs), after a cold one of its own;
+`stored_programs_speedup` the ratio of the two warm processes.
 
 Each record's config holds the process's CPU seconds (user + system) beside
 the wall time, which a loaded machine inflates, and the cache's size. The
@@ -44,11 +48,13 @@ def _cpu_seconds() -> float:
   return usage.ru_utime + usage.ru_stime
 
 
-def _process(model, ply: str, out: str, cache: str) -> tuple[float, float]:
+def _process(model, ply: str, out: str, cache: str,
+             programs: bool = True) -> tuple[float, float]:
   """`(wall, cpu)` seconds of one `jaxsc complete` process."""
   command = [sys.executable, "-m", "jaxsc.cli.main", "complete", ply, "-o",
              out, "--model", str(model.path), "--quiet"]
-  env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE=cache)
+  env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE=cache,
+             JAXSC_STORED_PROGRAMS="on" if programs else "off")
   cpu = _cpu_seconds()
   start = time.perf_counter()
   subprocess.run(command, check=True, env=env)
@@ -74,12 +80,23 @@ def run() -> list[dict]:
     cold, cold_cpu = _process(model, ply, os.path.join(folder, "a"), cache)
     entries, size = _size(cache)
     warm, warm_cpu = _process(model, ply, os.path.join(folder, "b"), cache)
+    # Plain jit programs lower to other modules than the stored ones: a
+    # cache of their own, filled by a cold process first.
+    plain = os.path.join(folder, "jax_plain")
+    _process(model, ply, os.path.join(folder, "c"), plain, programs=False)
+    traced, traced_cpu = _process(model, ply, os.path.join(folder, "d"),
+                                  plain, programs=False)
   return [
     common.record("complete_process_s", cold, "s", True,
                   dict(config, cache="empty", cpu_s=round(cold_cpu, 2))),
     common.record("complete_process_warm_s", warm, "s", True,
                   dict(config, cache=f"warm: {entries} entries, "
                        f"{size / 2**20:.1f} MiB", cpu_s=round(warm_cpu, 2))),
+    common.record("complete_process_warm_traced_s", traced, "s", True,
+                  dict(config, cache="warm, stored programs off",
+                       cpu_s=round(traced_cpu, 2))),
+    common.record("stored_programs_speedup", traced / warm, "x", False,
+                  config),
   ]
 
 

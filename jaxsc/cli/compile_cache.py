@@ -15,7 +15,8 @@ folder, created private.
 Beside it, in `<folder>-programs`, the traced programs themselves
 (`jaxsc.completion.programs`): a warm process loads those instead of
 tracing the encoder and the fields again, then their compilations from the
-cache. The same switch turns both off.
+cache. The same switch turns both off; `JAXSC_STORED_PROGRAMS=off` only
+the stored programs.
 
 Entries are keyed by the program, the jax and jaxlib versions, the backend
 and the XLA flags, so an upgrade only misses. An entry that cannot be read
@@ -34,6 +35,8 @@ import warnings
 from collections.abc import Mapping
 
 ENV = "JAXSC_COMPILATION_CACHE"
+# "off" keeps the compilation cache but traces every program again.
+PROGRAMS_ENV = "JAXSC_STORED_PROGRAMS"
 OFF = ("off", "0", "no", "false")
 # Cache every program, however quick to compile: JAX's default (1 s) would
 # skip the small ones (seeding, preparing the input, the coarse stages)
@@ -162,9 +165,10 @@ def enable(environ: Mapping[str, str] | None = None
   # -1: no size floor, and JAX may not raise one for its filesystem.
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
   _quiet_jax_warnings(path)
-  from jaxsc.completion import programs
+  if environ.get(PROGRAMS_ENV, "").strip().lower() not in OFF:
+    from jaxsc.completion import programs
 
-  programs.enable(programs_dir(path))
+    programs.enable(programs_dir(path))
   return path
 
 

@@ -169,3 +169,30 @@ def test_enable_leaves_jax_alone_when_off_unwritable_or_jax_configured(
   err = capsys.readouterr().err.splitlines()
   assert len(err) == 1 and "not writable" in err[0], err
   assert jax.config.jax_compilation_cache_dir == before
+
+
+def test_enable_stores_programs_beside_the_cache_unless_told_not_to(
+    tmp_path, monkeypatch):
+  import warnings
+
+  import jax
+
+  from jaxsc.completion import programs
+
+  names = ("jax_compilation_cache_dir",
+           "jax_persistent_cache_min_compile_time_secs",
+           "jax_persistent_cache_min_entry_size_bytes")
+  before = {name: getattr(jax.config, name) for name in names}
+  monkeypatch.setattr(warnings, "showwarning", warnings.showwarning)
+  cache = tmp_path / "cache"
+  try:
+    assert compile_cache.enable({"JAXSC_COMPILATION_CACHE": str(cache)})
+    assert programs.current().folder == tmp_path / "cache-programs"
+    programs.enable(None)
+    assert compile_cache.enable({"JAXSC_COMPILATION_CACHE": str(cache),
+                                 compile_cache.PROGRAMS_ENV: "off"})
+    assert programs.current() is None
+  finally:
+    programs.enable(None)
+    for name, value in before.items():
+      jax.config.update(name, value)
