@@ -8,7 +8,8 @@ programs in the cache (`jaxsc.cli.compile_cache`), traced and compiled, as
 every later run. `complete_process_warm_traced_s`: a warm process with
 the compilation cache only (`JAXSC_STORED_PROGRAMS=off`: every program
 traced again, as before the stored programs), after a cold one of its own;
-`stored_programs_speedup` the ratio of the two warm processes.
+each the median of 3 processes, the two kinds in turns;
+`stored_programs_speedup` the ratio of the two medians.
 
 Each record's config holds the process's CPU seconds (user + system) beside
 the wall time, which a loaded machine inflates, and the cache's size. The
@@ -61,6 +62,9 @@ def _process(model, ply: str, out: str, cache: str,
   return time.perf_counter() - start, _cpu_seconds() - cpu
 
 
+WARM_TURNS = 3
+
+
 def _size(folder: str) -> tuple[int, int]:
   """`(entries, bytes)` of a compilation cache folder."""
   names = [n for n in os.listdir(folder) if n.endswith("-cache")]
@@ -79,22 +83,30 @@ def run() -> list[dict]:
                          "preview, json"}
     cold, cold_cpu = _process(model, ply, os.path.join(folder, "a"), cache)
     entries, size = _size(cache)
-    warm, warm_cpu = _process(model, ply, os.path.join(folder, "b"), cache)
     # Plain jit programs lower to other modules than the stored ones: a
     # cache of their own, filled by a cold process first.
     plain = os.path.join(folder, "jax_plain")
     _process(model, ply, os.path.join(folder, "c"), plain, programs=False)
-    traced, traced_cpu = _process(model, ply, os.path.join(folder, "d"),
-                                  plain, programs=False)
+    # The warm processes in turns, the median of each (one process is
+    # seconds of wall time that the shared machine's drift moves).
+    runs = {True: [], False: []}
+    for turn in range(WARM_TURNS):
+      for programs in (True, False):
+        runs[programs].append(_process(
+          model, ply, os.path.join(folder, f"w{turn}{int(programs)}"),
+          cache if programs else plain, programs=programs))
+    (warm, warm_cpu), (traced, traced_cpu) = (
+      tuple(np.median(np.array(runs[p]), axis=0)) for p in (True, False))
   return [
     common.record("complete_process_s", cold, "s", True,
                   dict(config, cache="empty", cpu_s=round(cold_cpu, 2))),
     common.record("complete_process_warm_s", warm, "s", True,
                   dict(config, cache=f"warm: {entries} entries, "
-                       f"{size / 2**20:.1f} MiB", cpu_s=round(warm_cpu, 2))),
+                       f"{size / 2**20:.1f} MiB", cpu_s=round(warm_cpu, 2),
+                       turns=WARM_TURNS)),
     common.record("complete_process_warm_traced_s", traced, "s", True,
                   dict(config, cache="warm, stored programs off",
-                       cpu_s=round(traced_cpu, 2))),
+                       cpu_s=round(traced_cpu, 2), turns=WARM_TURNS)),
     common.record("stored_programs_speedup", traced / warm, "x", False,
                   config),
   ]
