@@ -19,8 +19,9 @@ else. So its file name is a digest of all of them:
   arguments of the call.
 A call under a JAX transformation (tracer arguments), a call with arrays
 placed on other devices than the default one (a sharded batch) and a
-program whose outputs cannot be serialized run the function as before. A file that does not deserialize is removed and
-the program traced again.
+program whose outputs cannot be serialized run the function as before.
+A file that does not deserialize is removed and the program traced again;
+so is one that reads but fails on its first call.
 
 Only `jaxsc.cli` turns a store on (`enable`), beside the compilation
 cache; a library user's process never writes one unless asked.
@@ -144,7 +145,7 @@ class ProgramStore:
       A function with `fn`'s signature and results.
     """
     prefix = f"{_environment()}|{context}|{name}|"
-    programs: dict[str, Callable] = {}
+    programs: dict[tuple, Callable] = {}
 
     def call(*args):
       leaves, tree = jax.tree.flatten(args)
@@ -154,36 +155,50 @@ class ProgramStore:
       # a model's hundred parameters); the string only names the file.
       avals = tuple(map(_aval, leaves))
       program = programs.get((tree, avals))
-      if program is None:
-        program = self._program(fn, prefix + _signature(tree, avals), tree,
-                                avals)
-        programs[(tree, avals)] = program
+      if program is not None:
+        return program(*leaves)
+      path = self.folder / (hashlib.sha256(
+        (prefix + _signature(tree, avals)).encode()).hexdigest() + SUFFIX)
+      program = self._read(path)
+      if program is not None:
+        try:
+          out = program(*leaves)
+        # A file that reads but does not run (damaged inside, or not the
+        # program its name says): traced afresh, as an unreadable one.
+        except Exception as err:  # noqa: BLE001 - jax's and MLIR's errors
+          _warn(f"stored program {path} does not run "
+                f"({type(err).__name__}); traced afresh")
+          path.unlink(missing_ok=True)
+        else:
+          self.loaded += 1
+          programs[(tree, avals)] = program
+          return out
+      program = self._export(fn, path, tree, avals)
+      programs[(tree, avals)] = program
       return program(*leaves)
 
     return call
 
-  def _program(self, fn: Callable, key: str, tree, avals) -> Callable:
-    """The stored program of `key`, else `fn` exported (and stored)."""
-    path = self.folder / (hashlib.sha256(key.encode()).hexdigest() + SUFFIX)
-    exported = self._read(path)
-    if exported is None:
+  def _export(self, fn: Callable, path: pathlib.Path, tree, avals
+              ) -> Callable:
+    """`fn` exported at `avals`, stored at `path`; its callable."""
 
-      def flat(*leaves):
-        return fn(*jax.tree.unflatten(tree, leaves))
+    def flat(*leaves):
+      return fn(*jax.tree.unflatten(tree, leaves))
 
-      exported = export.export(jax.jit(flat))(*avals)
-      self._write(path, exported)
-    else:
-      self.loaded += 1
+    exported = export.export(jax.jit(flat))(*avals)
+    self._write(path, exported)
     return jax.jit(exported.call)
 
-  def _read(self, path: pathlib.Path) -> export.Exported | None:
+  def _read(self, path: pathlib.Path) -> Callable | None:
+    """The stored program at `path` as a callable, or None (no file, or
+    one that does not deserialize: removed)."""
     try:
       data = path.read_bytes()
     except OSError:
       return None
     try:
-      return export.deserialize(bytearray(data))
+      return jax.jit(export.deserialize(bytearray(data)).call)
     except Exception as err:  # noqa: BLE001 - flatbuffers' own errors
       _warn(f"stored program {path} does not read ({type(err).__name__}); "
             f"traced afresh")

@@ -145,3 +145,23 @@ def test_arrays_on_other_devices_run_the_function_itself(tmp_path):
   moved = jax.device_put((weights, cloud), other)
   _same(wrapped(*moved, key), jax.jit(_encode)(*moved, key))
   assert store.exported == 0
+
+
+def test_a_stored_file_that_fails_to_run_is_traced_again(tmp_path, capsys):
+  store = programs.ProgramStore(tmp_path)
+  store.wrap(jax.jit(_encode), "encode", "m")(*_inputs())
+  (path,) = tmp_path.glob("*" + programs.SUFFIX)
+  # A whole, readable program under that name, but not the one it names:
+  # it takes other shapes.
+  other = programs.ProgramStore(tmp_path / "other")
+  other.wrap(jax.jit(_encode), "encode", "m")(*_inputs(7))
+  (wrong,) = (tmp_path / "other").glob("*" + programs.SUFFIX)
+  path.write_bytes(wrong.read_bytes())
+  store = programs.ProgramStore(tmp_path)
+  _same(store.wrap(jax.jit(_encode), "encode", "m")(*_inputs()),
+        jax.jit(_encode)(*_inputs()))
+  assert (store.exported, store.loaded) == (1, 0)
+  assert "does not run" in capsys.readouterr().err
+  again = programs.ProgramStore(tmp_path)
+  again.wrap(jax.jit(_encode), "encode", "m")(*_inputs())
+  assert (again.exported, again.loaded) == (0, 1)
