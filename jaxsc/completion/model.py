@@ -292,9 +292,9 @@ class Model:
               ) -> methods.RegionFields:
     """`fields` with each function called through `store` (a
     `programs.ProgramStore`)."""
-    # Everything the functions close over: the weights, the metadata that
-    # sets the sampling and the gradient, the method and its thresholds,
-    # the kernels.
+    # Everything that fixes the traced functions: the model (its digest; the
+    # weights themselves are arguments), the metadata that sets the sampling
+    # and the gradient, the method and its thresholds, the kernels.
     context = json.dumps({
       "model": self._digest, "config": self.config,
       "metadata": self.metadata, "num_samples": self.num_samples,

@@ -154,8 +154,7 @@ def _load_trained(config, model: nnx.Module) -> None:
   fresh = _shapes(nnx.state(model, *kinds))
   loaded = _shapes(nnx.state(trained, *kinds))
   if new_head:
-    head = [k for k in fresh if k.startswith(_HEAD)]
-    if not head:
+    if not any(k.startswith(_HEAD) for k in fresh):
       raise config_lib.ConfigError(
         f"config.train.init_new_head: a {config.model.arch} model has no "
         f"output layer {_HEAD.rstrip('/')} to leave fresh")
@@ -169,41 +168,17 @@ def _load_trained(config, model: nnx.Module) -> None:
       f"{loaded.get(name, 'absent')}, config.model's is "
       f"{fresh.get(name, 'absent')}; the file's model config is "
       f"{trained_config}")
-  for kind in kinds:
-    values = nnx.to_pure_dict(nnx.state(trained, kind))
-    if new_head:
-      values = _without_head(values)
-    nnx.update(model, _merged(nnx.state(model, kind), values))
+  if new_head:
+    # The trained model takes this model's fresh output layer, so that the
+    # one update below copies it back unchanged.
+    trained.decoder.fc_out = model.decoder.fc_out
+  nnx.update(model, *nnx.state(trained, *kinds))
   logging.warning("initialised from the trained model %s%s", path,
                   " (output layer fresh)" if new_head else "")
 
 
 # The decoder's last layer, the one whose width is the class count.
 _HEAD = "decoder/fc_out/"
-
-
-def _without_head(values: dict) -> dict:
-  """A pure state dict without the decoder's output layer."""
-  decoder = {k: v for k, v in values.get("decoder", {}).items()
-             if k != "fc_out"}
-  return {**values, "decoder": decoder} if "decoder" in values else values
-
-
-def _merged(target: nnx.State, values: dict) -> nnx.State:
-  """`target` with the leaves `values` holds (a pure dict that may leave
-  some out) put in."""
-  merged = nnx.to_pure_dict(target)
-
-  def put(into: dict, source: dict) -> None:
-    for key, value in source.items():
-      if isinstance(value, dict):
-        put(into[key], value)
-      else:
-        into[key] = value
-
-  put(merged, values)
-  nnx.replace_by_pure_dict(target, merged)
-  return target
 
 
 def _shapes(states) -> dict[str, tuple]:
