@@ -51,6 +51,7 @@ COLUMNS = (
   ("CD-L1 x100", "occupied/chamfer_l1", None, 100),
   ("hidden recall %", "handle/recall", "hidden", 100),
   ("unc vol / handle (hidden)", "handle/volume_ratio", "hidden", 1),
+  ("true unc vol / handle (hidden)", "handle/true_volume_ratio", "hidden", 1),
   ("visible recall %", "handle/recall", "visible", 100),
   ("unc vol / body (none)", "handle/body_ratio", "none", 1),
 )
@@ -130,7 +131,9 @@ def compact(results: dict, safe: str, iou: str, stress: str | None) -> str:
 
   Occupied IoU and CD-L1 at the `iou` evaluation (the same tau as `safe`),
   uncertain IoU at `iou`, handle recalls and volumes at `safe`; a last row
-  for the stress split's group "all".
+  for the stress split's group "all". The true region's volume / handle
+  (the same for every model) is the floor of a region that covers hidden
+  handles by covering the true region.
   """
   def pair(name, group, header):
     cells = []
@@ -142,8 +145,9 @@ def compact(results: dict, safe: str, iou: str, stress: str | None) -> str:
   columns = " / ".join(results[safe])
   lines = [f"| group ({columns}) | views | occupied IoU | CD-L1 x100 | "
            "uncertain IoU (iou) | hidden-handle recall (safe) | uncertain "
-           "volume / handle (safe) | visible-handle recall (safe) |",
-           "|---|---|---|---|---|---|---|---|"]
+           "volume / handle (safe) | true region / handle | visible-handle recall "
+           "(safe) |",
+           "|---|---|---|---|---|---|---|---|---|"]
   rows = [(iou, safe, g, g) for g, _ in GROUPS]
   if stress:
     # Without an `iou` evaluation of the stress split, its occupied figures
@@ -162,6 +166,7 @@ def compact(results: dict, safe: str, iou: str, stress: str | None) -> str:
       f"{pair(iou_name, group, 'unc IoU %')} | "
       f"{pair(safe_name, group, 'hidden recall %')} | "
       f"{pair(safe_name, group, 'unc vol / handle (hidden)')} | "
+      f"{_cell(first['true unc vol / handle (hidden)'])} | "
       f"{pair(safe_name, group, 'visible recall %')} |")
   return "\n".join(lines) + "\n"
 

@@ -233,10 +233,13 @@ def handle_coverage(labels, handle, pred_occupied, pred_uncertain
     `"handle/recall"` (fraction of handle points in occupied or
     uncertain), its parts `"handle/recall_mesh"` (in occupied) and
     `"handle/recall_uncertain"` (in uncertain only), `"handle/volume_ratio"`
-    (predicted uncertain points / handle points) and
-    `"handle/body_ratio"` (predicted uncertain points / occupied points of
-    the true solid, defined for handle-less objects too); NaN where the
-    view has no handle point.
+    (predicted uncertain points / handle points),
+    `"handle/true_volume_ratio"` (true uncertain points / handle points:
+    the volume ratio of a prediction of exactly the true region, the
+    floor of `volume_ratio` for a region that covers the handle by
+    covering the true region) and `"handle/body_ratio"` (predicted
+    uncertain points / occupied points of the true solid, defined for
+    handle-less objects too); NaN where the view has no handle point.
   """
   handle = np.asarray(handle, bool)
   occupied = np.asarray(pred_occupied, bool)
@@ -247,10 +250,12 @@ def handle_coverage(labels, handle, pred_occupied, pred_uncertain
   in_mesh = (handle & occupied).sum(-1)
   in_region = (handle & uncertain).sum(-1)
   solid = np.asarray(labels) == OCCUPIED
+  truth = np.asarray(labels) == UNCERTAIN
   return {"handle/recall": _ratio(in_mesh + in_region, size),
           "handle/recall_mesh": _ratio(in_mesh, size),
           "handle/recall_uncertain": _ratio(in_region, size),
           "handle/volume_ratio": _ratio(uncertain.sum(-1), size),
+          "handle/true_volume_ratio": _ratio(truth.sum(-1), size),
           "handle/body_ratio": _ratio(uncertain.sum(-1), solid.sum(-1))}
 
 

@@ -40,6 +40,19 @@ def test_handle_recall_of_truth_body_and_a_known_region():
   assert got["handle/recall_mesh"] == 0.0
   assert got["handle/volume_ratio"] == pytest.approx(2.0)
   assert got["handle/body_ratio"] == pytest.approx(100 / 200)
+  assert got["handle/true_volume_ratio"] == 0.0
+
+
+def test_true_volume_ratio_counts_the_true_uncertain_region():
+  labels, handle = _scene()
+  # 150 free points become truly uncertain: 3 x the 50 handle points,
+  # whatever is predicted.
+  labels[np.flatnonzero(labels == 0)[:150]] = 2
+  for region in (np.zeros_like(handle), labels == 2, labels != 1):
+    got = metrics.handle_coverage(labels, handle, labels == 1, region)
+    assert got["handle/true_volume_ratio"] == pytest.approx(3.0)
+  exact = metrics.handle_coverage(labels, handle, labels == 1, labels == 2)
+  assert exact["handle/volume_ratio"] == pytest.approx(3.0)
 
 
 def test_no_handle_gives_nan_recall_and_a_body_ratio():
