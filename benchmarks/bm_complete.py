@@ -11,7 +11,7 @@ compiled functions warm; `host_syncs_per_batch_b*_*`: how often one batch
 waited on the device (`timings["host_syncs"]`).
 `complete_views_per_s_b64_host`: 64 views at batch 64, host refinement
 (the device program's buffers at that batch are not timed).
-`complete_views_per_s_b{1,16}_gradient`: 16 views at batch 1 and 16 with
+`complete_views_per_s_b{1,4,16}_gradient`: 16 views at batch 1, 4 and 16 with
 the committed binary model and the gradient rule (the exact gradient near
 the surfaces), host refinement; both with their `host_syncs_per_batch_*`.
 `complete_views_per_s_b{1,4,16}_{pipelined,serial}`: 32 views with the
@@ -223,7 +223,7 @@ def run() -> list[dict]:
 
     binary = completion.load_model("binary")
     paths += throughput(
-      binary, items, RESOLUTION, (1, BATCH),
+      binary, items, RESOLUTION, BATCHES,
       dict(config, method="gradient", model="committed binary"),
       paths={"gradient": False}, method="gradient")
   return paths + [

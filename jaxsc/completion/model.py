@@ -33,7 +33,8 @@ import hashlib
 import json
 import pathlib
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import (Callable, Iterable, Iterator, Mapping, Sequence,
+                             Sized)
 
 import numpy as np
 
@@ -148,19 +149,36 @@ def _load_model(path: str, name: str, stamps: tuple) -> Model:
                metadata=read_metadata(path))
 
 
-def default_batch_size(backend: str | None = None) -> int:
-  """Views per compiled call that serve `backend` best ("cpu", "gpu",
-  "tpu"; None: JAX's default backend).
+# Views per call on a CPU, per method (`benchmarks/bm_complete.py`, the
+# committed 32-channel models, idle CPU): the methods whose fields come from
+# one network pass fill whole rows of refinement points with a batch and
+# overlap a batch's meshing with the next one's fields; the gradient rule's
+# backward pass grows with the batch and gains nothing. Not listed: 1.
+_CPU_BATCH = {"trinary": 4}
 
-  1 on a CPU: there a batch only queues views behind each other, and the
-  host-side multiresolution bookkeeping grows with it (committed trinary
-  model, `benchmarks/bm_complete.py`, 2026-12-20: 3.07 / 2.41 / 1.88 views/s
-  at batch 1 / 4 / 16). 16 on an accelerator, whose device a single view
-  leaves mostly idle (not measured here: no GPU was lent to this project).
+
+def default_batch_size(backend: str | None = None,
+                       method: str | None = None,
+                       views: int | None = None) -> int:
+  """Views per compiled call that serve `backend` best ("cpu", "gpu",
+  "tpu"; None: JAX's default backend) with `method` (None: any), for
+  `views` views (None: unknown), never more: a short batch is padded to
+  the batch size, so a lone view at batch 4 would cost four.
+
+  On a CPU, 4 for the trinary method: 1.3x the views per second of batch
+  1 (`benchmarks/bm_complete.py`, 2026-12-24: 6.39 against 4.87 views/s,
+  pipelined; docs/benchmarks.md), and 1 for the other methods (the
+  gradient rule at batch 16 made 0.78x the views per second of batch 1).
+  16 on an accelerator, whose device a single view leaves mostly idle
+  (not measured here: no GPU was lent to this project).
   """
   import jax
 
-  return 1 if (backend or jax.default_backend()) == "cpu" else 16
+  if (backend or jax.default_backend()) != "cpu":
+    size = 16
+  else:
+    size = _CPU_BATCH.get(method, 1)
+  return size if views is None else max(1, min(size, views))
 
 
 class Model:
@@ -351,7 +369,7 @@ class Model:
       inputs: `Capture`s or mappings of `complete`'s keyword arguments.
       units: the unit of mapping inputs (a `Capture` carries its own).
       batch_size: views per compiled call; None: `default_batch_size()`
-        for the default backend.
+        for the default backend, the method and `len(inputs)`.
       return_errors: put each failing view's `InputError` in its place
         instead of raising it.
       progress: called with the number of views finished after each batch.
@@ -383,7 +401,9 @@ class Model:
         batch ahead of the results yielded) of `Capture`s or mappings of
         `complete`'s arguments.
       units: the unit of mapping inputs.
-      batch_size: views per compiled call; None: `default_batch_size()`.
+      batch_size: views per compiled call; None: `default_batch_size()`
+        for the default backend, the method and (a sized `inputs`) its
+        length.
       return_errors: yield a failing view's `InputError` instead of
         raising it.
       **options: `Model.settings` keyword arguments.
@@ -393,12 +413,15 @@ class Model:
       position; an input that fails to prepare comes out at once, the
       others when their batch is done (so not always in order).
     """
-    if batch_size is None:
-      batch_size = default_batch_size()
-    if not isinstance(batch_size, int) or batch_size < 1:
+    if batch_size is not None and (not isinstance(batch_size, int)
+                                   or batch_size < 1):
       raise ValueError(f"batch_size must be a positive integer, got "
                        f"{batch_size!r}")
     settings = self.settings(**options)
+    if batch_size is None:
+      batch_size = default_batch_size(
+        method=settings.method,
+        views=len(inputs) if isinstance(inputs, Sized) else None)
     batch, meshing = [], None
     # One meshing thread: a batch's marching cubes (host) overlap the next
     # batch's preparation and fields (device), so the device waits less.
