@@ -145,8 +145,8 @@ def compact(results: dict, safe: str, iou: str, stress: str | None) -> str:
   columns = " / ".join(results[safe])
   lines = [f"| group ({columns}) | views | occupied IoU | CD-L1 x100 | "
            "uncertain IoU (iou) | hidden-handle recall (safe) | uncertain "
-           "volume / handle (safe) | true region / handle | visible-handle recall "
-           "(safe) |",
+           "volume / handle (safe) | true region / handle | visible-handle "
+           "recall (safe) |",
            "|---|---|---|---|---|---|---|---|---|"]
   rows = [(iou, safe, g, g) for g, _ in GROUPS]
   if stress:

@@ -33,8 +33,14 @@ import hashlib
 import json
 import pathlib
 import time
-from collections.abc import (Callable, Iterable, Iterator, Mapping, Sequence,
-                             Sized)
+from collections.abc import (
+  Callable,
+  Iterable,
+  Iterator,
+  Mapping,
+  Sequence,
+  Sized,
+)
 
 import numpy as np
 
