@@ -20,6 +20,12 @@ in a thread while the next batch's fields are computed) and without it
 (one call per batch), host refinement, in turns, the faster of two rounds;
 `pipeline_speedup_b*` their ratio; `device_idle_fraction_b*_*` the share
 of the wall time outside `Model.region_grids` (the batch's device stage).
+`batch_speedup_b{4,16}_{trinary,gradient}`: views per second of 16 views
+through `complete_many` at batch 4 and 16 over batch 1, the three taken in
+turns (median of 5 rounds each): the basis of
+`completion.default_batch_size` on a CPU, measured so that a fast or slow
+spell hits every batch size alike (records taken one after the other
+swing by a third here).
 A new `jaxsc complete` process, cold and with a warm compilation cache, is
 `bm_process.py`'s.
 
@@ -34,6 +40,7 @@ out, its figures mean nothing.
 """
 
 import dataclasses
+import functools
 import os
 import sys
 import tempfile
@@ -181,6 +188,25 @@ def pipelining(model, items: list[dict], resolution: int, batches,
   return records
 
 
+def batch_speedups(model, items: list[dict], resolution: int, batches,
+                   config: dict, iters: int = 5, **settings) -> list[dict]:
+  """`batch_speedup_b*_<method>`: views per second at each batch of
+  `batches` over batch 1, all of them timed in turns
+  (`common.time_interleaved`), host refinement as by default."""
+  method = settings.get("method") or model.default_method
+  calls = {batch: functools.partial(model.complete_many, items,
+                                    batch_size=batch, resolution=resolution,
+                                    **settings)
+           for batch in (1, *batches)}
+  seconds = common.time_interleaved(calls, warmup=1, iters=iters)
+  return [common.record(
+    f"batch_speedup_b{batch}_{method}", seconds[1] / seconds[batch], "x",
+    False, dict(config, method=method, batch_size=batch, views=len(items),
+                resolution=resolution, iters=iters,
+                seconds_b1=seconds[1], seconds=seconds[batch]))
+    for batch in batches]
+
+
 def _quick() -> list[dict]:
   """The smoke test of `JAXSC_BENCH_QUICK=1`."""
   from jaxsc import completion
@@ -193,7 +219,8 @@ def _quick() -> list[dict]:
     # Full buffers: a random model's noisy field overflows the default's.
     config = {"model": "tiny random", "quick": True}
     return (throughput(model, _views(4), 64, (1, 4), config, 1.0)
-            + pipelining(model, _views(4), 64, (1, 2), config))
+            + pipelining(model, _views(4), 64, (1, 2), config)
+            + batch_speedups(model, _views(4), 64, (2,), config, iters=1))
 
 
 def run() -> list[dict]:
@@ -226,6 +253,10 @@ def run() -> list[dict]:
       binary, items, RESOLUTION, BATCHES,
       dict(config, method="gradient", model="committed binary"),
       paths={"gradient": False}, method="gradient")
+    paths += batch_speedups(model, items, RESOLUTION, (4, BATCH), config)
+    paths += batch_speedups(
+      binary, items, RESOLUTION, (4, BATCH),
+      dict(config, model="committed binary"), method="gradient")
   return paths + [
     common.record("complete_view_s", single, "s", True, config),
     common.record("complete_views_per_s_b16", BATCH / batched, "views/s",

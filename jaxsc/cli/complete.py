@@ -104,8 +104,8 @@ INPUTS = complete_inputs.define_flags(_define)
 _BATCH_SIZE = _define(
   "integer", "batch_size", None,
   "views per compiled call (a last, shorter batch is padded to it); "
-  "default: on a CPU 4 with the trinary method and 1 with the others, 16 "
-  "on a GPU or TPU, never more than the inputs (--watch: 1)", lower_bound=1)
+  "default: 1 on a CPU, 16 on a GPU or TPU, never more than the inputs "
+  "(--watch: 1)", lower_bound=1)
 _SEED = COMMAND.seed("seed of resampling and sampling")
 _PREVIEW = _define("bool", "preview", True, "draw preview.png")
 _FORMATS = _define("list", "formats", ["ply", "glb"],
@@ -409,12 +409,11 @@ def complete_paths(model, paths, names, kwargs, log, tally: summary.Tally,
                    batch_size, progress=None) -> None:
   """Completes input files into OUT/<name>/ (a batch run, or a --watch
   arrival), recording each view's fate in `tally`; `batch_size` None:
-  the backend's and the method's, at most one per input."""
+  the backend's, at most one per input."""
   from jaxsc.completion import model as model_lib
 
   if batch_size is None:
-    batch_size = model_lib.default_batch_size(
-      method=kwargs["method"] or model.default_method, views=len(paths))
+    batch_size = model_lib.default_batch_size(views=len(paths))
   loaded = []  # (name, seconds) of each capture handed to the model
 
   def inputs():

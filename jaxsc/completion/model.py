@@ -155,35 +155,23 @@ def _load_model(path: str, name: str, stamps: tuple) -> Model:
                metadata=read_metadata(path))
 
 
-# Views per call on a CPU, per method (`benchmarks/bm_complete.py`, the
-# committed 32-channel models, idle CPU): the methods whose fields come from
-# one network pass fill whole rows of refinement points with a batch and
-# overlap a batch's meshing with the next one's fields; the gradient rule's
-# backward pass grows with the batch and gains nothing. Not listed: 1.
-_CPU_BATCH = {"trinary": 4}
-
-
 def default_batch_size(backend: str | None = None,
-                       method: str | None = None,
                        views: int | None = None) -> int:
   """Views per compiled call that serve `backend` best ("cpu", "gpu",
-  "tpu"; None: JAX's default backend) with `method` (None: any), for
-  `views` views (None: unknown), never more: a short batch is padded to
-  the batch size, so a lone view at batch 4 would cost four.
+  "tpu"; None: JAX's default backend), for `views` views (None: unknown),
+  never more: a short batch is padded to the batch size, so a lone view
+  at batch 16 would cost sixteen.
 
-  On a CPU, 4 for the trinary method: 1.3x the views per second of batch
-  1 (`benchmarks/bm_complete.py`, 2026-12-24: 6.39 against 4.87 views/s,
-  pipelined; docs/benchmarks.md), and 1 for the other methods (the
-  gradient rule at batch 16 made 0.78x the views per second of batch 1).
-  16 on an accelerator, whose device a single view leaves mostly idle
-  (not measured here: no GPU was lent to this project).
+  1 on a CPU: batches of 4 and 16 timed in turns with batch 1 made 1.00x
+  and 0.95x its views per second with the trinary method, 1.02x and 0.83x
+  with the gradient rule (`benchmarks/bm_complete.py`,
+  `batch_speedup_*`, 2026-12-25; docs/benchmarks.md). 16 on an
+  accelerator, whose device a single view leaves mostly idle (not
+  measured here: no GPU was lent to this project).
   """
   import jax
 
-  if (backend or jax.default_backend()) != "cpu":
-    size = 16
-  else:
-    size = _CPU_BATCH.get(method, 1)
+  size = 1 if (backend or jax.default_backend()) == "cpu" else 16
   return size if views is None else max(1, min(size, views))
 
 
@@ -375,7 +363,7 @@ class Model:
       inputs: `Capture`s or mappings of `complete`'s keyword arguments.
       units: the unit of mapping inputs (a `Capture` carries its own).
       batch_size: views per compiled call; None: `default_batch_size()`
-        for the default backend, the method and `len(inputs)`.
+        for the default backend and `len(inputs)`.
       return_errors: put each failing view's `InputError` in its place
         instead of raising it.
       progress: called with the number of views finished after each batch.
@@ -408,8 +396,7 @@ class Model:
         `complete`'s arguments.
       units: the unit of mapping inputs.
       batch_size: views per compiled call; None: `default_batch_size()`
-        for the default backend, the method and (a sized `inputs`) its
-        length.
+        for the default backend and (a sized `inputs`) its length.
       return_errors: yield a failing view's `InputError` instead of
         raising it.
       **options: `Model.settings` keyword arguments.
@@ -426,7 +413,6 @@ class Model:
     settings = self.settings(**options)
     if batch_size is None:
       batch_size = default_batch_size(
-        method=settings.method,
         views=len(inputs) if isinstance(inputs, Sized) else None)
     batch, meshing = [], None
     # One meshing thread: a batch's marching cubes (host) overlap the next

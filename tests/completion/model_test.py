@@ -233,13 +233,12 @@ def test_meshing_overlaps_the_next_batchs_fields(model, view, first,
     model.complete_many(items, batch_size=1, resolution=RES)
 
 
-def test_batch_size_defaults_to_the_backend_the_method_and_the_views():
+def test_batch_size_defaults_to_the_backend_and_the_views():
   assert model_lib.default_batch_size("cpu") == 1
-  assert model_lib.default_batch_size("cpu", "trinary") == 4
-  assert model_lib.default_batch_size("cpu", "gradient") == 1
   assert model_lib.default_batch_size("gpu") == 16
-  assert model_lib.default_batch_size("gpu", "gradient", views=3) == 3
-  assert model_lib.default_batch_size("cpu", "trinary", views=0) == 1
+  assert model_lib.default_batch_size("gpu", views=3) == 3
+  assert model_lib.default_batch_size("gpu", views=40) == 16
+  assert model_lib.default_batch_size("cpu", views=0) == 1
 
 
 def test_default_batch_never_pads_past_the_inputs(model, view, monkeypatch):
@@ -251,17 +250,18 @@ def test_default_batch_never_pads_past_the_inputs(model, view, monkeypatch):
     return fields(self, views, settings, batch_size)
 
   monkeypatch.setattr(model_lib.Model, "_batch_fields", recording)
+  # As on an accelerator: a batch of 16 by default.
+  monkeypatch.setattr(model_lib, "default_batch_size",
+                      lambda backend=None, views=None: min(16, views or 16))
   item = {"points": view.points_cam, "camera_to_world": view.camera_to_world}
-  # This machine's backend is a CPU: the trinary method's batch is 4, but
-  # two views are one call of 2.
-  results = model.complete_many([item] * 2, resolution=RES, method="trinary")
+  results = model.complete_many([item] * 2, resolution=RES)
   assert sizes == [2]
   assert [r.timings["batch_size"] for r in results] == [2, 2]
-  # A generator has no length: batches of 4, the last one padded.
+  # A generator has no length: the backend's batch, the last one padded.
   sizes.clear()
-  list(model.iter_complete((item for _ in range(5)), resolution=RES,
-                           method="trinary"))
-  assert sizes == [4, 4]
+  list(model.iter_complete((item for _ in range(3)), resolution=RES,
+                           batch_size=None))
+  assert sizes == [16]
 
 
 def test_multires_agrees_with_dense(model, view):
