@@ -8,11 +8,12 @@
 #   HEADS=trinary EXTRA="$T32" STEPS=9000 bash experiments/default_models.sh train
 #                                    # 110 min, then resumed: 68 min, alone
 #   then 2,000 steps of fine-tuning with handle queries (22 min), 3,000
-#   steps of the binary model from those weights (42 min) and 2,000 more of
-#   the trinary model on stretched views (25 min): the jaxsc train commands
-#   of the README and docs/default_models.md; the binary run's workdir is
-#   runs/binary, and the last trinary run's model_best.* is copied to
-#   runs/trinary/ before `tune`
+#   steps of the binary model from those weights (42 min), 2,000 more of
+#   the trinary model on stretched views (25 min) and 2,500 more of both
+#   with a wider stretch (63 min, both at once): the jaxsc train commands
+#   of the README and docs/default_models.md; the last runs'
+#   model_best.* (runs/stretch40/<head>/) are copied to runs/<head>/
+#   before `tune`
 #   bash experiments/default_models.sh tune   # thresholds on the tuning set
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
@@ -22,7 +23,8 @@
 # 16-channel binary model committed until 2026-12-25 ran 3,800 steps, then
 # 450 with STEPS=7600, then STEPS=6800 to the end, then STEPS=10000
 # (docs/default_models.md; both heads at once then, one core each, as HEADS
-# unset still does). A fourth stage, STEPS=13000, gained nothing and was not adopted. The committed
+# unset still does). A fourth stage, STEPS=13000, gained nothing and was
+# not adopted. The committed
 # trinary model has a 32-channel U-Net and ran alone on both cores (two
 # runs at once contend for memory bandwidth: 0.53 steps/s each).
 #

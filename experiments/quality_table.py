@@ -121,8 +121,10 @@ def markdown(results: dict) -> str:
       for group, cells in entry["groups"].items():
         views = (f"{cells['views']} ({cells['hidden views']} / "
                  f"{cells['visible views']} / {cells['none views']})")
+        # An earlier table's JSON may lack the newer columns.
+        values = (_cell(cells.get(h, math.nan)) for h in headers)
         lines.append(f"| {name} | {column} | {pair} | {group} | {views} | "
-                     + " | ".join(_cell(cells[h]) for h in headers) + " |")
+                     + " | ".join(values) + " |")
   return "\n".join(lines) + "\n"
 
 
