@@ -244,13 +244,13 @@ def handle_coverage(labels, handle, pred_occupied, pred_uncertain
   handle = np.asarray(handle, bool)
   occupied = np.asarray(pred_occupied, bool)
   uncertain = np.asarray(pred_uncertain, bool) & ~occupied
-  _check_masks(labels, handle=handle, pred_occupied=occupied,
-               pred_uncertain=uncertain)
+  labels = _check_masks(labels, handle=handle, pred_occupied=occupied,
+                        pred_uncertain=uncertain)
   size = handle.sum(-1)
   in_mesh = (handle & occupied).sum(-1)
   in_region = (handle & uncertain).sum(-1)
-  solid = np.asarray(labels) == OCCUPIED
-  truth = np.asarray(labels) == UNCERTAIN
+  solid = labels == OCCUPIED
+  truth = labels == UNCERTAIN
   return {"handle/recall": _ratio(in_mesh + in_region, size),
           "handle/recall_mesh": _ratio(in_mesh, size),
           "handle/recall_uncertain": _ratio(in_region, size),
