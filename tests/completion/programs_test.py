@@ -64,6 +64,20 @@ def test_other_shapes_contexts_and_names_are_other_programs(tmp_path):
   assert len(programs.code_digest()) == 64
 
 
+def _check_traced_again(folder, capsys, warning):
+  """A new store on `folder`, whose encode program is damaged, traces it
+  again with the plain function's result and `warning`, and writes it
+  whole: the next store reads it."""
+  store = programs.ProgramStore(folder)
+  _same(store.wrap(jax.jit(_encode), "encode", "m")(*_inputs()),
+        jax.jit(_encode)(*_inputs()))
+  assert (store.exported, store.loaded) == (1, 0)
+  assert warning in capsys.readouterr().err
+  again = programs.ProgramStore(folder)
+  again.wrap(jax.jit(_encode), "encode", "m")(*_inputs())
+  assert (again.exported, again.loaded) == (0, 1)
+
+
 def test_an_unreadable_program_is_removed_and_traced_again(tmp_path,
                                                            capsys):
   programs.ProgramStore(tmp_path).wrap(jax.jit(_encode), "encode", "m")(
@@ -71,15 +85,7 @@ def test_an_unreadable_program_is_removed_and_traced_again(tmp_path,
   (path,) = tmp_path.glob("*" + programs.SUFFIX)
   data = path.read_bytes()
   path.write_bytes(data[:len(data) // 3])
-  store = programs.ProgramStore(tmp_path)
-  _same(store.wrap(jax.jit(_encode), "encode", "m")(*_inputs()),
-        jax.jit(_encode)(*_inputs()))
-  assert (store.exported, store.loaded) == (1, 0)
-  assert "does not read" in capsys.readouterr().err
-  # Written whole again: the next store reads it.
-  third = programs.ProgramStore(tmp_path)
-  third.wrap(jax.jit(_encode), "encode", "m")(*_inputs())
-  assert (third.exported, third.loaded) == (0, 1)
+  _check_traced_again(tmp_path, capsys, "does not read")
 
 
 def test_calls_under_a_transformation_run_the_function_itself(tmp_path):
@@ -157,11 +163,4 @@ def test_a_stored_file_that_fails_to_run_is_traced_again(tmp_path, capsys):
   other.wrap(jax.jit(_encode), "encode", "m")(*_inputs(7))
   (wrong,) = (tmp_path / "other").glob("*" + programs.SUFFIX)
   path.write_bytes(wrong.read_bytes())
-  store = programs.ProgramStore(tmp_path)
-  _same(store.wrap(jax.jit(_encode), "encode", "m")(*_inputs()),
-        jax.jit(_encode)(*_inputs()))
-  assert (store.exported, store.loaded) == (1, 0)
-  assert "does not run" in capsys.readouterr().err
-  again = programs.ProgramStore(tmp_path)
-  again.wrap(jax.jit(_encode), "encode", "m")(*_inputs())
-  assert (again.exported, again.loaded) == (0, 1)
+  _check_traced_again(tmp_path, capsys, "does not run")
