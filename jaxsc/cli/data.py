@@ -64,26 +64,32 @@ _VIEW_SPLIT = _define(
   "train,val,test fractions of each object's views in the novel-view "
   "protocol (e.g. 0.8,0,0.2 with --views_per_object=10 keeps views 0-7 "
   "for training and makes views 8-9 the test views)")
+_INSTANCE_SPLIT = _define(
+  "list", "instance_split", ["0.7", "0.1", "0.2"],
+  "train,val,test fractions of the objects in the novel-instance protocol "
+  "(e.g. 1,0,0 for a dataset of training objects only, added to a run by "
+  "config.data.extra_directories)")
 _PROGRESS = _define("bool", "progress", True,
                     "show a progress bar (not with --quiet)")
 
 
-def _view_split() -> tuple[float, float, float]:
+def _split(flag) -> tuple[float, float, float]:
+  """The train, val and test fractions of a `--*_split` flag."""
   try:
-    fractions = tuple(float(v) for v in _VIEW_SPLIT.value)
+    fractions = tuple(float(v) for v in flag.value)
   except ValueError:
-    raise ValueError(f"--view_split: expected three numbers, got "
-                     f"{','.join(_VIEW_SPLIT.value)!r}") from None
+    raise ValueError(f"--{flag.name}: expected three numbers, got "
+                     f"{','.join(flag.value)!r}") from None
   if len(fractions) != 3:
-    raise ValueError(f"--view_split: expected three fractions (train, val, "
-                     f"test), got {len(fractions)}")
+    raise ValueError(f"--{flag.name}: expected three fractions (train, "
+                     f"val, test), got {len(fractions)}")
   return fractions
 
 
 def _config() -> dataset.DatasetConfig:
   return dataset.DatasetConfig(
     num_objects=_NUM_OBJECTS.value, views_per_object=_VIEWS.value,
-    view_split=_view_split(),
+    view_split=_split(_VIEW_SPLIT), instance_split=_split(_INSTANCE_SPLIT),
     seed=_SEED.value, mesh_dir=_MESH_DIR.value, up=_UP.value,
     family=_FAMILY.value, family_split=_FAMILY_SPLIT.value,
     require_handle=_REQUIRE_HANDLE.value,

@@ -56,6 +56,9 @@ def get_config(arg=None):
   config.data = ml_collections.ConfigDict()
   config.data.source = "views"       # "views" on disk, or "synthetic"
   config.data.directory = ""         # dataset root (`jaxsc data --output`)
+  # More datasets whose training splits join `directory`'s (comma-separated;
+  # validation stays on `directory`): more objects, or the user's meshes.
+  config.data.extra_directories = ""
   config.data.protocol = "novel_view"  # or "novel_instance"
   config.data.num_points = 3000      # input points per view (padded)
   config.data.num_queries = 2048     # training query points per view

@@ -32,6 +32,7 @@ transform, the net frame's centre and scale).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import grain
@@ -335,15 +336,17 @@ class ProcessRows(grain.MapDataset):
             f"{self._global} rows)")
 
 
-def training_dataset(root: str, protocol: str = "novel_view",
-                     split: str = "train",
+def training_dataset(root: str | Sequence[str],
+                     protocol: str = "novel_view", split: str = "train",
                      config: PipelineConfig = PipelineConfig(),
                      process: tuple[int, int] = (0, 1)
                      ) -> grain.IterDataset:
   """The training pipeline of a split; iterate it for batches.
 
   Args:
-    root: the dataset directory.
+    root: the dataset directory, or several: their splits' views are
+      drawn from as one set (e.g. a procedural dataset and one of the
+      user's meshes, or more objects of the same family).
     protocol: "novel_view" or "novel_instance".
     split: "train", "val" or "test".
     config: batch shapes and randomness; `batch_size` is the global batch.
@@ -356,9 +359,12 @@ def training_dataset(root: str, protocol: str = "novel_view",
     int32. `iter(...)` gives an iterator with `get_state`/`set_state`.
   """
   index, count = process
-  indices = Dataset(root).split(protocol, split)
-  ds = (grain.MapDataset.source(ViewSource(root, indices))
-        .seed(config.seed)
+  roots = (root,) if isinstance(root, str) else tuple(root)
+  sources = [grain.MapDataset.source(
+    ViewSource(r, Dataset(r).split(protocol, split))) for r in roots]
+  ds = (sources[0] if len(sources) == 1
+        else grain.MapDataset.concatenate(sources))
+  ds = (ds.seed(config.seed)
         .shuffle()
         .repeat(config.num_epochs)
         .random_map(AugmentCloud(config.augment)))

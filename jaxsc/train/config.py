@@ -219,7 +219,10 @@ def _check_values(config: ml_collections.ConfigDict) -> None:
   _require(bool(t.init_from) or not t.init_new_head,
            "config.train.init_new_head needs config.train.init_from")
   if d.source == "views":
-    _check_dataset(d.directory)
+    directories = training_directories(config)
+    _check_dataset(directories[0], "config.data.directory")
+    for directory in directories[1:]:
+      _check_dataset(directory, "config.data.extra_directories")
 
 
 def init_model_path(config) -> str:
@@ -235,19 +238,25 @@ def init_model_path(config) -> str:
     raise ConfigError(f"config.train.init_from: {e}") from None
 
 
-def _check_dataset(directory: str) -> None:
-  """A complete dataset written by `jaxsc data` is at `directory`."""
-  _require(bool(directory), "config.data.directory is empty; set it to a "
+def training_directories(config) -> tuple[str, ...]:
+  """`config.data.directory` and its `extra_directories`, in order."""
+  extra = [d.strip() for d in config.data.extra_directories.split(",")]
+  return (config.data.directory, *(d for d in extra if d))
+
+
+def _check_dataset(directory: str, name: str) -> None:
+  """A complete dataset written by `jaxsc data` is at `directory`, which
+  the config option `name` gave."""
+  _require(bool(directory), f"{name} is empty; set it to a "
            "dataset written by `jaxsc data` (or use source synthetic)")
-  _require(os.path.isdir(directory), f"config.data.directory "
-           f"{directory!r} does not exist")
+  _require(os.path.isdir(directory), f"{name} {directory!r} does not exist")
   # Imported here: the dataset reader is only needed for source "views".
   from jaxsc.data import dataset
 
   try:
     dataset.read_manifest(directory)
   except dataset.DatasetError as e:
-    raise ConfigError(f"config.data.directory: {e}") from e
+    raise ConfigError(f"{name}: {e}") from e
 
 
 def query_kinds(config) -> tuple[int, ...]:

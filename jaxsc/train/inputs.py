@@ -111,7 +111,7 @@ def train_iterator(config):
   from jaxsc.data import pipeline
 
   dataset = pipeline.training_dataset(
-    config.data.directory, config.data.protocol, "train",
+    config_lib.training_directories(config), config.data.protocol, "train",
     pipeline_config(config, config.train.batch_size),
     process=(jax.process_index(), jax.process_count()))
   return _ViewBatches(iter(dataset))

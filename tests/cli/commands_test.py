@@ -231,9 +231,11 @@ def test_ctrl_c_during_start_up_stops_the_command(tmp_path):
   ("0.8,0.1,x", "expected three numbers"),
   ("0.8,0.1,0.2", "summing to 1"),
 ])
-def test_data_refuses_a_bad_view_split(value, problem, capsys, tmp_path,
-                                       monkeypatch):
+@pytest.mark.parametrize("flag", ["view_split", "instance_split"])
+def test_data_refuses_a_bad_split(flag, value, problem, capsys, tmp_path,
+                                  monkeypatch):
   monkeypatch.chdir(tmp_path)
-  assert _run("data", "-o", "ds", f"--view_split={value}") == 2
-  assert problem in _one_usage_line("data", capsys.readouterr().err)
+  assert _run("data", "-o", "ds", f"--{flag}={value}") == 2
+  line = _one_usage_line("data", capsys.readouterr().err)
+  assert problem in line and flag in line
   assert os.listdir(tmp_path) == []

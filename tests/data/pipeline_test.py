@@ -108,6 +108,41 @@ def test_process_rows_together_are_the_single_process_batches(root):
     pipeline.training_dataset(root, config=_CONFIG, process=(0, 2))
 
 
+def test_several_roots_draw_from_every_training_split(root, tmp_path):
+  other = str(tmp_path / "other")
+  generation.write_dataset(other, dataset.DatasetConfig(
+    num_objects=1, views_per_object=2, seed=5, view_split=(1.0, 0.0, 0.0),
+    queries=queries.QueryConfig(num_uniform=6_000, num_surface=500)),
+    workers=1, progress=False)
+  once = dataclasses.replace(_CONFIG, batch_size=1, num_epochs=1)
+
+  def count(roots):
+    return sum(1 for _ in pipeline.training_dataset(roots, config=once))
+
+  first = len(dataset.Dataset(root).split("novel_view", "train"))
+  assert count(root) == first
+  assert count([root, other]) == first + 2
+  # One root alone, as a list, is the plain stream.
+  np.testing.assert_array_equal(
+    next(iter(pipeline.training_dataset([root], config=_CONFIG)))["queries"],
+    next(iter(pipeline.training_dataset(root, config=_CONFIG)))["queries"])
+
+
+def test_extra_directories_are_checked_by_name(root):
+  from jaxsc.train import config as config_lib
+
+  tiny = f"{config_lib.CONFIG_DIR}/tiny.py"
+  config = config_lib.load_config(tiny, {
+    "data.source": "views", "data.directory": root,
+    "data.extra_directories": f" {root} , "})
+  assert config_lib.training_directories(config) == (root, root)
+  with pytest.raises(config_lib.ConfigError,
+                     match="extra_directories '/no/such' does not exist"):
+    config_lib.load_config(tiny, {
+      "data.source": "views", "data.directory": root,
+      "data.extra_directories": f"{root},/no/such"})
+
+
 def test_process_rows_read_only_their_own_elements():
   import grain
 
