@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import jax
 from flax import nnx
 
 from jaxsc.models import conv_onet, decoder, dropout_net, encoder, vae
@@ -155,3 +156,36 @@ def make_model(config: Mapping[str, Any] | Any, *, rngs: nnx.Rngs
   if arch == "realnvp":
     return vae.RealNVP(**_sizes(config, _FLOW_SIZES), rngs=rngs)
   raise ValueError(f"config.arch must be one of {ARCHS}, got {arch!r}")
+
+
+class _ShapeKeys:
+  """Stands in for `nnx.Rngs` where only the model's shapes are wanted.
+
+  The layers ask only `rngs.params()` for keys. An `nnx.Rngs` counts its
+  keys in a Variable, and under a trace each count's update makes flax ask
+  the traced counter for its sharding; jax's refusal then walks the
+  equations behind it, most of a model's abstract build (0.65 s of a
+  32-channel tri-plane model's, against 0.16 s with these keys).
+  """
+
+  def __init__(self, key: jax.Array):
+    self._key, self._count = key, 0
+
+  def params(self) -> jax.Array:
+    self._count += 1
+    return jax.random.fold_in(self._key, self._count)
+
+
+def abstract_model(config: Mapping[str, Any] | Any) -> nnx.Module:
+  """The model a config names, with shapes and dtypes in place of values.
+
+  Args:
+    config: a model config (module docstring).
+
+  Returns:
+    The module of `make_model`, its arrays `jax.ShapeDtypeStruct`s: the
+    graph and shapes to load saved parameters into or restore a
+    checkpoint onto.
+  """
+  return nnx.eval_shape(
+    lambda key: make_model(config, rngs=_ShapeKeys(key)), jax.random.key(0))

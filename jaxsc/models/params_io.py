@@ -160,12 +160,7 @@ def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
     raise ValueError(f"{path}: model config is not a JSON object")
   arrays.pop(_FORMAT_KEY)
   try:
-    # The Rngs as an argument, not built inside: each of its counter's
-    # updates makes flax ask the tracer for a sharding, and jax's refusal
-    # describes where a traced value came from, cheaply for an argument
-    # but by printing the equations behind it otherwise (0.25 s a load).
-    abstract = nnx.eval_shape(
-      lambda rngs: factory.make_model(config, rngs=rngs), nnx.Rngs(0))
+    abstract = factory.abstract_model(config)
   except (KeyError, TypeError, ValueError, AttributeError) as err:
     raise ValueError(f"{path}: model config does not describe a model "
                      f"({type(err).__name__}: {err})") from err

@@ -88,8 +88,7 @@ def _check_mesh(config, mesh) -> None:
 def _build(config, mesh):
   """The model's graph, the abstract TrainState (shapes and shardings, for
   restoring) and the optimizer; nothing is initialised yet."""
-  model = nnx.eval_shape(
-    lambda: factory.make_model(config.model, rngs=nnx.Rngs(config.seed)))
+  model = factory.abstract_model(config.model)
   # The backend's convolutions (on CPU the layers as built) are static, so
   # they live in the graph the steps are traced from; training keeps
   # float32 decoder products (the bf16 ones are an inference choice).

@@ -73,3 +73,23 @@ def test_corrupt_missing_and_mismatched_files_are_refused(tmp_path):
   np.savez(plain, x=np.zeros(3))
   with pytest.raises(ValueError, match="plain.npz: not a jaxsc"):
     params_io.load_model(plain)
+
+
+@pytest.mark.parametrize("name", ["cpu_vessels", "trinary_grid32", "dropout",
+                                  "vae", "realnvp"])
+def test_abstract_model_is_the_built_models_graph_and_shapes(name):
+  from jaxsc.train import config as config_lib
+
+  model_config = config_lib._load_module(
+    f"{config_lib.CONFIG_DIR}/{name}.py").get_config().model
+  built = nnx.eval_shape(lambda: factory.make_model(model_config,
+                                                    rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(model_config)
+  assert nnx.graphdef(abstract) == nnx.graphdef(built)
+
+  def shapes(module):
+    return jax.tree.map(lambda x: (x.shape, x.dtype),
+                        nnx.to_pure_dict(nnx.state(module)))
+
+  assert shapes(abstract) == shapes(built)
+  assert jax.tree.leaves(shapes(abstract))
