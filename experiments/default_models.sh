@@ -2,7 +2,7 @@
 # Rebuilds the committed default models (jaxsc/assets/models/) on the vessel
 # family, as they were made on the 2-core CPU (docs/default_models.md):
 #
-#   bash experiments/default_models.sh data   # ~30 min: train/val/test, stress, tuning
+#   bash experiments/default_models.sh data   # ~35 min: train/val/test, stress, tuning, more objects
 #   T32="--config.model.sizes.unet_start=32"
 #   HEADS=trinary EXTRA="$T32" STEPS=5500 bash experiments/default_models.sh train
 #   HEADS=trinary EXTRA="$T32" STEPS=9000 bash experiments/default_models.sh train
@@ -10,10 +10,10 @@
 #   then 2,000 steps of fine-tuning with handle queries (22 min), 3,000
 #   steps of the binary model from those weights (42 min), 2,000 more of
 #   the trinary model on stretched views (25 min) and 2,500 more of both
-#   with a wider stretch (63 min, both at once): the jaxsc train commands
-#   of the README and docs/default_models.md; the last runs'
-#   model_best.* (runs/stretch40/<head>/) are copied to runs/<head>/
-#   before `tune`
+#   with a wider stretch (63 min, both at once) and 3,000 more of both on
+#   800 more objects (71 min, both at once): the jaxsc train commands of
+#   the README and docs/default_models.md; the last runs' model_best.*
+#   (runs/more/<head>/) are copied to runs/<head>/ before `tune`
 #   bash experiments/default_models.sh tune   # thresholds on the tuning set
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
@@ -66,6 +66,11 @@ case "${1:-}" in
     # kind: 69 % of it at tau_u 0.01 on the test split, mugs 99 %).
     jaxsc data -o "$DATA/vessels_tune" --family vessels --num_objects 300 \
       --views_per_object 2 --view_split 0,1,0 --seed 11 --workers 2 --quiet
+    # 800 more training objects, 4 views each, all in the training split:
+    # the last fine-tuning's `--config.data.extra_directories` (12 min).
+    jaxsc data -o "$DATA/vessels_more" --family vessels --num_objects 800 \
+      --views_per_object 4 --instance_split 1,0,0 --view_split 1,0,0 \
+      --seed 31 --workers 2 --quiet
     ;;
   train)
     mkdir -p "$RUNS"
