@@ -1,7 +1,7 @@
 """Inputs shared by the completion tests and the benchmarks.
 
 Models are written with random weights drawn in numpy over the shapes of
-`nnx.eval_shape(make_model)`: building a model eagerly initialises every
+`factory.abstract_model`: building a model eagerly initialises every
 layer op by op, which costs tens of seconds on a busy CPU, while the
 abstract shapes cost none. Tests take these through the fixtures of
 `tests/conftest.py` (`random_model`, `trinary_model_path`, `mug_view`,
@@ -62,8 +62,7 @@ def write_random_model(path, config: dict, *, seed: int = 0,
   from jaxsc.models import factory, params_io
 
   path = pathlib.Path(path)
-  abstract = nnx.eval_shape(lambda: factory.make_model(config,
-                                                       rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(config)
   state = nnx.state(abstract)
   rng = np.random.default_rng(seed)
   pure = jax.tree_util.tree_map_with_path(

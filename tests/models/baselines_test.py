@@ -117,8 +117,7 @@ class FactoryTest(parameterized.TestCase):
   @parameterized.parameters(("mc_dropout", 35_534_289), ("vae", 22_465_073),
                             ("realnvp", 2_253_136))
   def test_official_parameter_counts(self, arch, count):
-    model = nnx.eval_shape(
-      lambda: factory.make_model({"arch": arch}, rngs=nnx.Rngs(0)))
+    model = factory.abstract_model({"arch": arch})
     self.assertEqual(_num_params(model), count)
 
   def test_baselines_are_binary_only(self):

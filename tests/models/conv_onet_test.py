@@ -25,8 +25,7 @@ def tiny_model(arch, num_classes=1, kind="mugs", seed=0):
   """
   config = {"arch": arch, "num_classes": num_classes, "decoder": kind,
             "grid_resolution": 4, "plane_resolution": 4, "sizes": TINY}
-  abstract = nnx.eval_shape(lambda: factory.make_model(config,
-                                                       rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(config)
   graphdef, state = nnx.split(abstract)
   rng = np.random.default_rng(seed)
   state = jax.tree.map(
@@ -242,8 +241,7 @@ def test_forward_matches_numpy(arch, layout, num_classes, kind):
 
 
 def count(config):
-  abstract = nnx.eval_shape(lambda: factory.make_model(config,
-                                                       rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(config)
   return sum(x.size for x in jax.tree.leaves(nnx.state(abstract)))
 
 

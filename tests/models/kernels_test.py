@@ -22,8 +22,7 @@ def _model(arch):
   # 16 cells per axis: the Winograd F(4, 3) path, the one used in practice.
   config = {"arch": arch, "grid_resolution": 16, "plane_resolution": 16,
             "sizes": SIZES}
-  abstract = nnx.eval_shape(lambda: factory.make_model(config,
-                                                       rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(config)
   graphdef, state = nnx.split(abstract)
   rng = np.random.default_rng(1)
   state = jax.tree.map(

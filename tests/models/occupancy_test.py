@@ -20,8 +20,7 @@ def tiny_grid_model(num_classes=1, dtype=jnp.float32, seed=0, **config):
   config = {"arch": "conv_onet_grid", "num_classes": num_classes,
             "grid_resolution": 4, "plane_resolution": 8, "sizes": TINY,
             **config}
-  abstract = nnx.eval_shape(lambda: factory.make_model(config,
-                                                       rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(config)
   graphdef, state = nnx.split(abstract)
   rng = np.random.default_rng(seed)
   state = jax.tree.map(

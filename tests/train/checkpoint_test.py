@@ -28,8 +28,7 @@ def _setup(config):
   Real initialisation would compile an op per parameter shape; a checkpoint
   only needs arrays of the right structure.
   """
-  abstract = nnx.eval_shape(
-    lambda: factory.make_model(config.model, rngs=nnx.Rngs(0)))
+  abstract = factory.abstract_model(config.model)
   _, params, model_state = state.split_model(abstract)
   rng = np.random.default_rng(0)
   params = jax.tree.map(
