@@ -12,14 +12,27 @@ centred on the input cloud and divided by its scale.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import numpy as np
-from flax import struct
 
 Array = jax.Array | np.ndarray
 
 
-@struct.dataclass
+def _pytree_dataclass(cls):
+  """A frozen dataclass whose fields are all pytree children, with
+  `replace`: what `flax.struct.dataclass` makes, without importing flax
+  (a warm `jaxsc complete` process never needs it, and it costs a third
+  of a second to import)."""
+  cls = dataclasses.dataclass(frozen=True)(cls)
+  cls.replace = lambda self, **changes: dataclasses.replace(self, **changes)
+  names = [field.name for field in dataclasses.fields(cls)]
+  return jax.tree_util.register_dataclass(cls, data_fields=names,
+                                          meta_fields=[])
+
+
+@_pytree_dataclass
 class PointCloud:
   """A padded batch of point clouds.
 
@@ -38,7 +51,7 @@ class PointCloud:
     return cls(points=points, mask=np.ones(points.shape[:-1], dtype=bool))
 
 
-@struct.dataclass
+@_pytree_dataclass
 class FeatureField:
   """What an encoder produces: the features a decoder samples.
 
@@ -58,7 +71,7 @@ class FeatureField:
   voxels: Array | None = None
 
 
-@struct.dataclass
+@_pytree_dataclass
 class Batch:
   """A training batch of fixed shape.
 
@@ -73,7 +86,7 @@ class Batch:
   labels: Array
 
 
-@struct.dataclass
+@_pytree_dataclass
 class Lattice:
   """The product of three coordinate axes: query points on a regular grid.
 

@@ -139,20 +139,47 @@ def _stamp(path: pathlib.Path) -> tuple[int, int] | None:
 
 @functools.lru_cache(maxsize=8)
 def _load_model(path: str, name: str, stamps: tuple) -> Model:
-  """`load_model` of a resolved path; `stamps` key the cache."""
+  """`load_model` of a resolved path; `stamps` key the cache.
+
+  Where a program store is on (`jaxsc.cli`) and has met this file before,
+  the model is not built: its stored programs only need the weights, read
+  straight from the file (`Model` builds it on the first trace)."""
   del stamps
-  from jaxsc.models import params_io
+  from jaxsc.completion import programs
 
   path = pathlib.Path(path)
   try:
-    module, config = params_io.load_model(path)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+  except OSError as err:
+    raise InputError(path, f"cannot read the model file "
+                     f"({err.strerror or err})") from None
+  metadata = read_metadata(path)
+  store = programs.current()
+  layout = None if store is None else store.layout(digest)
+  if layout is not None:
+    model = Model.from_layout(layout, path=path, name=name,
+                              metadata=metadata, digest=digest)
+    if model is not None:
+      return model
+  module, config = _read_model(path)
+  model = Model(module, config, path=path, name=name, metadata=metadata,
+                digest=digest)
+  if store is not None:
+    store.store_layout(digest, model.layout())
+  return model
+
+
+def _read_model(path: pathlib.Path):
+  """`params_io.load_model(path)`, its errors as `InputError`s."""
+  from jaxsc.models import params_io
+
+  try:
+    return params_io.load_model(path)
   except ValueError as err:
     text = str(err)
     prefix = f"{path}: "
     raise InputError(path, text[len(prefix):] if text.startswith(prefix)
                      else text) from None
-  return Model(module, config, path=path, name=name,
-               metadata=read_metadata(path))
 
 
 def default_batch_size(backend: str | None = None,
@@ -186,23 +213,95 @@ class Model:
     num_points: input points per view.
     padding: the net cube's padding.
     default_method: the method `complete` uses unless told otherwise.
+    functions, params: the model's pure queries and their first argument
+      (`jaxsc.models.occupancy`), for gradients and custom queries; a
+      model loaded through a program store (`from_layout`) is built when
+      a query first traces or `params` is first read.
   """
 
   def __init__(self, module, config: Mapping, *, path: pathlib.Path,
-               name: str, metadata: Mapping | None = None):
+               name: str, metadata: Mapping | None = None,
+               digest: str | None = None):
+    import jax
+
     from jaxsc.models import kernels, occupancy
 
     # The backend's kernels (on CPU the layers as built).
     self._kernels = kernels.for_backend()
     kernels.apply(module, self._kernels)
-    self.functions, self.params = occupancy.occupancy_functions(module)
+    built = occupancy.occupancy_functions(module)
+    self._setup(config, path=path, name=name, metadata=metadata,
+                digest=digest, build=lambda: built,
+                leaves=tuple(jax.tree.leaves(built[1])),
+                num_classes=built[0].num_classes, padding=built[0].padding)
+
+  @classmethod
+  def from_layout(cls, layout: Mapping, *, path: pathlib.Path, name: str,
+                  metadata: Mapping | None, digest: str) -> Model | None:
+    """The model of a file whose layout (`Model.layout`) a program store
+    kept, its weights read from the file and the module not built until a
+    query traces; None if the file's arrays no longer match the layout.
+
+    Raises:
+      InputError: naming the file, if it does not read.
+    """
+    import jax
+
+    from jaxsc.models import archive, kernels, occupancy
+
+    try:
+      arrays, config = archive.read(path)
+    except ValueError as err:
+      raise InputError(path, str(err).removeprefix(f"{path}: ")) from None
+    try:
+      names = [str(n) for n in layout["names"]]
+      specs = [(tuple(shape), str(dtype)) for shape, dtype
+               in zip(layout["shapes"], layout["dtypes"], strict=True)]
+      head = int(layout["num_classes"]), float(layout["padding"])
+    except (KeyError, TypeError, ValueError):
+      return None
+    found = {name: (value.shape, str(value.dtype))
+             for name, value in arrays.items()}
+    if sorted(names) != sorted(found) or len(specs) != len(names) or any(
+        found[n] != spec for n, spec in zip(names, specs, strict=True)):
+      return None
+    model = cls.__new__(cls)
+    model._kernels = kernels.for_backend()
+
+    def build():
+      module, _ = _read_model(path)
+      kernels.apply(module, model._kernels)
+      built = occupancy.occupancy_functions(module)
+      if model._layout_names(built[1]) != names:
+        raise RuntimeError(f"{path}: the stored parameter order does not "
+                           f"match the model's; clear the jaxsc cache")
+      return built
+
+    # device_put: see params_io.load_model.
+    model._setup(config, path=path, name=name, metadata=metadata,
+                 digest=digest, build=build,
+                 leaves=tuple(jax.device_put(arrays[n]) for n in names),
+                 num_classes=head[0], padding=head[1])
+    return model
+
+  def _setup(self, config: Mapping, *, path, name, metadata, digest, build,
+             leaves: tuple, num_classes: int, padding: float) -> None:
+    """What both constructors set; `build` returns `(functions, params)`
+    (`occupancy.occupancy_functions`) and runs at most once."""
+    from jaxsc.models import occupancy
+
+    self._built = functools.cache(build)
+    # The weights as the fields take them: the leaves of `params`.
+    self._leaves = leaves
+    self._queries = occupancy.with_flat_params(self._built, num_classes,
+                                               padding)
     self.config = dict(config)
     self.path = pathlib.Path(path)
     self.name = name
     self.metadata = dict(metadata or {})
     self.arch = str(self.config.get("arch"))
-    self.num_classes = self.functions.num_classes
-    self.padding = self.functions.padding
+    self.num_classes = int(num_classes)
+    self.padding = float(padding)
     self._sidecar = self.path.with_suffix(".json")
     self.num_points = sidecar.integer(self.metadata, "num_points",
                                       DEFAULT_NUM_POINTS, 1, self._sidecar)
@@ -214,8 +313,36 @@ class Model:
         f"gradient_of must be one of {methods.GRADIENT_OF}, got "
         f"{self.gradient_of!r}"))
     self.default_method = methods.default_method(self.arch, self.num_classes)
-    self._digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
+    self._digest = (digest if digest is not None
+                    else hashlib.sha256(self.path.read_bytes()).hexdigest())
     self._fields = {}
+
+  @property
+  def functions(self):
+    """The model's `occupancy.OccupancyFunctions`; their first argument is
+    `params` or the tuple of its leaves (`occupancy.with_flat_params`)."""
+    return self._queries
+
+  @property
+  def params(self):
+    """The model's `nnx.State`, the first argument of `functions`."""
+    return self._built()[1]
+
+  @staticmethod
+  def _layout_names(params) -> list[str]:
+    from jaxsc.models import params_io
+
+    return params_io.leaf_names(params)
+
+  def layout(self) -> dict:
+    """The file's parameter names, shapes and dtypes in the leaf order of
+    `params`, and the head (`num_classes`, `padding`): what
+    `from_layout` needs to run stored programs without building the
+    model."""
+    return {"names": self._layout_names(self.params),
+            "shapes": [list(leaf.shape) for leaf in self._leaves],
+            "dtypes": [str(leaf.dtype) for leaf in self._leaves],
+            "num_classes": self.num_classes, "padding": self.padding}
 
   @property
   def id(self) -> str:
@@ -487,7 +614,7 @@ class Model:
       The `grids.EncodedViews` of the `b` clouds.
     """
     fields = self.fields(settings) if fields is None else fields
-    return grids.encode_views(self.params, fields, cloud, settings,
+    return grids.encode_views(self._leaves, fields, cloud, settings,
                               self.padding)
 
   def region_grids(self, cloud: PointCloud, settings: Settings
@@ -504,7 +631,7 @@ class Model:
     Returns:
       The `grids.RegionGrids` of the `b` clouds.
     """
-    return grids.region_grids(self.params, self.fields(settings), cloud,
+    return grids.region_grids(self._leaves, self.fields(settings), cloud,
                               settings, self.padding)
 
   def _result(self, view: PreparedView, occupied: np.ndarray,

@@ -23,6 +23,15 @@ program whose outputs cannot be serialized run the function as before.
 A file that does not deserialize is removed and the program traced again;
 so is one that reads but fails on its first call.
 
+Beside the programs, a store keeps each model file's *layout* (its
+parameter names in the order of the state's leaves, their shapes and
+dtypes, the head), keyed by the file's digest, the environment and flax's
+version. A process that finds the layout of its model reads the weights
+straight from the file and never builds the model nor imports flax unless
+a program has to be traced (`jaxsc.completion.Model.from_layout`): a third
+of a second of flax's import and a quarter of the model's build, of a warm
+`jaxsc complete` of about three seconds.
+
 Only `jaxsc.cli` turns a store on (`enable`), beside the compilation
 cache; a library user's process never writes one unless asked.
 """
@@ -31,6 +40,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.metadata
 import json
 import os
 import pathlib
@@ -45,6 +55,7 @@ from jax import export
 from jaxsc import types
 
 SUFFIX = ".jaxexport"
+LAYOUT_SUFFIX = ".layout.json"
 # JAX settings that change what a function traces to.
 _TRACE_SETTINGS = ("jax_enable_x64", "jax_default_prng_impl",
                    "jax_threefry_partitionable", "jax_default_matmul_precision",
@@ -179,6 +190,42 @@ class ProgramStore:
 
     return call
 
+  def _layout_path(self, digest: str) -> pathlib.Path:
+    """Where the layout of the model file of sha256 `digest` goes: keyed
+    by the environment too (the code, jax), and flax's version, which
+    fixes the order of a state's leaves."""
+    try:
+      flax = importlib.metadata.version("flax")
+    except importlib.metadata.PackageNotFoundError:
+      flax = ""
+    key = hashlib.sha256(
+      f"{_environment()}|flax {flax}|{digest}".encode()).hexdigest()
+    return self.folder / f"{key}{LAYOUT_SUFFIX}"
+
+  def layout(self, digest: str) -> dict | None:
+    """The stored layout (`completion.Model.layout`) of the model file of
+    sha256 `digest`, or None (none stored, or unreadable: removed)."""
+    path = self._layout_path(digest)
+    try:
+      text = path.read_text()
+    except OSError:
+      return None
+    try:
+      layout = json.loads(text)
+    except (ValueError, RecursionError):
+      layout = None
+    if not isinstance(layout, dict):
+      _warn(f"stored model layout {path} does not read; removed")
+      path.unlink(missing_ok=True)
+      return None
+    return layout
+
+  def store_layout(self, digest: str, layout: dict) -> None:
+    """Keeps `layout` for the model file of sha256 `digest` (written
+    whole, then renamed; a folder that cannot be written only costs the
+    next process a model build)."""
+    self._write(self._layout_path(digest), json.dumps(layout).encode())
+
   def _export(self, fn: Callable, path: pathlib.Path, tree, avals
               ) -> Callable:
     """`fn` exported at `avals`, stored at `path`; its callable."""
@@ -187,7 +234,12 @@ class ProgramStore:
       return fn(*jax.tree.unflatten(tree, leaves))
 
     exported = export.export(jax.jit(flat))(*avals)
-    self._write(path, exported)
+    try:
+      data = exported.serialize()
+    except (TypeError, ValueError, NotImplementedError):
+      data = None
+    if data is not None and self._write(path, data):
+      self.exported += 1
     return jax.jit(exported.call)
 
   def _read(self, path: pathlib.Path) -> Callable | None:
@@ -205,15 +257,10 @@ class ProgramStore:
       path.unlink(missing_ok=True)
       return None
 
-  def _write(self, path: pathlib.Path, exported: export.Exported) -> None:
-    """Writes `exported` under a temporary name and renames it, so that a
-    reader never sees half a file; a program that cannot be serialized
-    or a folder that cannot be written only costs the next process a
-    trace."""
-    try:
-      data = exported.serialize()
-    except (TypeError, ValueError, NotImplementedError):
-      return
+  def _write(self, path: pathlib.Path, data: bytes) -> bool:
+    """Writes `data` under a temporary name and renames it, so that a
+    reader never sees half a file; a folder that cannot be written only
+    costs the next process a trace. Returns whether it was written."""
     try:
       self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
       with tempfile.NamedTemporaryFile(dir=self.folder, suffix=".tmp",
@@ -223,8 +270,8 @@ class ProgramStore:
     except OSError as err:
       _warn(f"cannot store a program in {self.folder} "
             f"({err.strerror or err})")
-      return
-    self.exported += 1
+      return False
+    return True
 
 
 def _warn(text: str) -> None:

@@ -23,11 +23,12 @@ tested on CPU for numerics (tests/models/kernels_test.py).
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import jax
-from flax import nnx
 
-from jaxsc.models import layers
+if TYPE_CHECKING:
+  from flax import nnx
 
 CONVS = ("winograd", "lax")
 MATMULS = ("float32", "bfloat16")
@@ -73,6 +74,12 @@ def apply(model: nnx.Module, kernels: Kernels) -> nnx.Module:
   query coordinates (bf16 would round them to 1/256 of the cube); the
   encoders' stay float32.
   """
+  # Here, not at the top: a process that only calls stored programs picks
+  # its kernels (`for_backend`) without importing flax.
+  from flax import nnx
+
+  from jaxsc.models import layers
+
   for _, node in nnx.iter_graph(model):
     if isinstance(node, layers.Conv):
       node.impl = kernels.conv

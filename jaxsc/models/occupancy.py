@@ -28,15 +28,18 @@ once per input shape (and once more for `key=None` against a key).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
-from flax import nnx
 
 from jaxsc.types import FeatureField, Lattice, PointCloud
 from jaxsc.uncertainty import measures, transforms
+
+if TYPE_CHECKING:
+  from flax import nnx
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,6 +163,10 @@ def occupancy_functions(
   Returns:
     `(functions, params)`: the queries and the model state to pass to them.
   """
+  # Here, not at the top: `with_flat_params` queries of stored programs
+  # run in processes that never import flax.
+  from flax import nnx
+
   if chunk_size is not None and chunk_size < 1:
     raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
   for name in ("encode", "decode", "num_classes", "padding"):
@@ -219,3 +226,45 @@ def occupancy_functions(
     padding=float(model.padding),
   )
   return functions, params
+
+
+def with_flat_params(build: Callable[[], tuple[OccupancyFunctions, Any]],
+                     num_classes: int, padding: float
+                     ) -> OccupancyFunctions:
+  """The queries of `build()`'s functions, taking the parameters as the
+  tuple of their leaves (in `jax.tree.leaves(params)` order) as well as
+  the state itself.
+
+  A program stored by `jaxsc.completion.programs` is called with its
+  arguments' leaves; with the parameters a plain tuple, its signature names
+  no flax type, and a process whose programs are all stored never builds
+  the model. `build` (returning `occupancy_functions`' pair) runs once, on
+  the first query that traces.
+
+  Args:
+    build: builds the model's `(functions, params)`.
+    num_classes: the model's, known without building it.
+    padding: likewise.
+
+  Returns:
+    `OccupancyFunctions` of `(params, ...)`, params a tuple of `L` arrays
+    or the state; the same outputs as `build()[0]`'s.
+  """
+  built = functools.cache(build)
+
+  def state(params):
+    if not isinstance(params, tuple):
+      return params
+    reference = built()[1]
+    return jax.tree.unflatten(jax.tree.structure(reference), params)
+
+  def query(name: str) -> Callable:
+    def call(params, *args, **kwargs):
+      return getattr(built()[0], name)(state(params), *args, **kwargs)
+
+    return call
+
+  return OccupancyFunctions(
+    encode=query("encode"), logits=query("logits"),
+    logits_and_grad=query("logits_and_grad"), sample=query("sample"),
+    num_classes=int(num_classes), padding=float(padding))

@@ -1,22 +1,15 @@
-"""Model parameters on disk: one pickle-free `.npz` with the model config.
+"""A model's state to and from its file (`jaxsc.models.archive`).
 
-The file holds every parameter array under its state path joined by "/"
-(e.g. `decoder/blocks/0/fc_0/kernel`), plus `__jaxsc_config__`, the model
-config (`jaxsc.models.factory`) as JSON text, and `__jaxsc_format__`. It is
-read with `allow_pickle=False`, so loading runs no code from the file.
-Training checkpoints (optimizer state, steps) belong to orbax; this format
-is for shipping and loading a trained model.
+Parameters are stored under their state path joined by "/" (e.g.
+`decoder/blocks/0/fc_0/kernel`) beside the model config, so `load_model`
+rebuilds the model the config names and fills it. Training checkpoints
+(optimizer state, steps) belong to orbax; this format is for shipping and
+loading a trained model.
 """
 
 from __future__ import annotations
 
-import json
-import lzma
-import math
 import os
-import tokenize
-import zipfile
-import zlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -24,19 +17,7 @@ import jax
 import numpy as np
 from flax import nnx
 
-from jaxsc import atomic
-from jaxsc.models import factory
-
-FORMAT = "jaxsc-params-1"
-_CONFIG_KEY = "__jaxsc_config__"
-_FORMAT_KEY = "__jaxsc_format__"
-# What a corrupt archive raises (zlib.error, LZMAError and TokenError, from
-# numpy's header parser, are no ValueError or OSError).
-_READ_ERRORS = (OSError, ValueError, EOFError, RuntimeError,
-                zipfile.BadZipFile, zlib.error, lzma.LZMAError,
-                tokenize.TokenError)
-# Deflate expands at most 1032:1; a member claiming more is a zip bomb.
-_MAX_EXPANSION = 1100
+from jaxsc.models import archive, factory
 
 
 def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
@@ -63,14 +44,10 @@ def _fill(tree: Mapping, arrays: Mapping[str, np.ndarray],
 
 
 def _plain_config(model_config: Any) -> dict:
-  """A ConfigDict or mapping as a JSON-serialisable dict."""
-  config = (model_config.to_dict() if hasattr(model_config, "to_dict")
-            else dict(model_config))
-  try:
-    json.dumps(config)
-  except TypeError as err:
-    raise ValueError(f"model_config is not JSON-serialisable: {err}") from err
-  return config
+  """A ConfigDict or mapping as a plain dict (`archive.write` checks that
+  it serialises)."""
+  return (model_config.to_dict() if hasattr(model_config, "to_dict")
+          else dict(model_config))
 
 
 def save_params(path: str | os.PathLike, model_config: Any,
@@ -83,58 +60,8 @@ def save_params(path: str | os.PathLike, model_config: Any,
     model_config: the config `make_model` built the model from.
     params: the model's state, e.g. from `nnx.split(model)`.
   """
-  arrays = {name: np.asarray(value)
-            for name, value in _flatten(nnx.to_pure_dict(params)).items()}
-  if _CONFIG_KEY in arrays or _FORMAT_KEY in arrays:
-    raise ValueError("params use a reserved name")
-  arrays[_CONFIG_KEY] = np.array(json.dumps(_plain_config(model_config)))
-  arrays[_FORMAT_KEY] = np.array(FORMAT)
-  # np.savez appends ".npz" to a name without it.
-  with atomic.replacing(path, suffix=".tmp.npz") as tmp:
-    np.savez(tmp, **arrays)
-
-
-def _check_sizes(archive: zipfile.ZipFile) -> None:
-  """Refuses members that claim more bytes than the file can hold, before
-  numpy allocates them (it allocates a header's shape, then reads)."""
-  for info in archive.infolist():
-    if info.file_size > _MAX_EXPANSION * info.compress_size + 4096:
-      raise ValueError(f"member {info.filename!r} claims {info.file_size} "
-                       f"bytes from {info.compress_size}: a zip bomb")
-    with archive.open(info) as f:
-      if f.read(6) != np.lib.format.MAGIC_PREFIX:
-        continue
-      f.seek(0)
-      major, _ = np.lib.format.read_magic(f)
-      shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if major == 1
-                         else np.lib.format.read_array_header_2_0(f))
-      if math.prod(shape) * dtype.itemsize > info.file_size - f.tell():
-        raise ValueError(f"member {info.filename!r} declares shape {shape}, "
-                         f"more than its {info.file_size} bytes")
-
-
-def _read(path: str | os.PathLike) -> dict[str, np.ndarray]:
-  """All arrays of a params file, refusing anything else."""
-  try:
-    with open(path, "rb") as f:
-      # Else np.load reads an NPY or pickle, its header unchecked.
-      if f.read(4) not in (b"PK\x03\x04", b"PK\x05\x06"):
-        raise ValueError("not an NPZ archive")
-    with np.load(path, allow_pickle=False) as data:
-      _check_sizes(data.zip)
-      arrays = {name: data[name] for name in data.files}
-  except _READ_ERRORS as err:
-    raise ValueError(f"{path}: not a readable jaxsc params file ({err})"
-                     ) from err
-  fmt = arrays.get(_FORMAT_KEY)
-  if not (isinstance(fmt, np.ndarray) and fmt.shape == ()
-          and fmt.item() == FORMAT):
-    raise ValueError(f"{path}: not a {FORMAT} file")
-  others = [name for name, value in arrays.items()
-            if not isinstance(value, np.ndarray)]
-  if others:
-    raise ValueError(f"{path}: members {others[:5]} are not NPY arrays")
-  return arrays
+  archive.write(path, _plain_config(model_config),
+                _flatten(nnx.to_pure_dict(params)))
 
 
 def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
@@ -150,15 +77,7 @@ def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
     ValueError: naming the file, if it is missing, corrupt, or its arrays
       do not match the model its config describes.
   """
-  arrays = _read(path)
-  try:
-    # .item(): ValueError unless one element; json: TypeError on a number.
-    config = json.loads(arrays.pop(_CONFIG_KEY).item())
-  except (KeyError, TypeError, ValueError, RecursionError) as err:
-    raise ValueError(f"{path}: model config missing or corrupt") from err
-  if not isinstance(config, dict):
-    raise ValueError(f"{path}: model config is not a JSON object")
-  arrays.pop(_FORMAT_KEY)
+  arrays, config = archive.read(path)
   try:
     abstract = factory.abstract_model(config)
   except (KeyError, TypeError, ValueError, AttributeError) as err:
@@ -184,3 +103,12 @@ def load_model(path: str | os.PathLike) -> tuple[nnx.Module, dict]:
   nnx.replace_by_pure_dict(state, _fill(nnx.to_pure_dict(state),
                                         device_arrays))
   return nnx.merge(graphdef, state), config
+
+
+def leaf_names(state: nnx.State) -> list[str]:
+  """The file's names ("/"-joined state paths, as `save_params` writes
+  them) of `state`'s leaves, in `jax.tree.leaves(state)` order."""
+  paths, _ = jax.tree_util.tree_flatten_with_path(state)
+  return ["/".join(str(key.key) for key in path
+                   if isinstance(key, jax.tree_util.DictKey))
+          for path, _ in paths]

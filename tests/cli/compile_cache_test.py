@@ -38,12 +38,14 @@ def inputs(tmp_path_factory):
   return model, ply
 
 
-def _complete(inputs, out: pathlib.Path, cache: str, **env) -> dict:
+def _complete(inputs, out: pathlib.Path, cache: str, *flags: str,
+              **env) -> dict:
   """Runs a fresh `jaxsc complete` process with `JAXSC_COMPILATION_CACHE=
-  cache`; returns its stderr, result.json and labels."""
+  cache` (and the interpreter's `flags`); returns its stderr, result.json
+  and labels."""
   model, ply = inputs
-  command = [sys.executable, "-m", "jaxsc.cli.main", "complete", str(ply),
-             "-o", str(out), "--model", str(model), "--resolution=16",
+  command = [sys.executable, *flags, "-m", "jaxsc.cli.main", "complete",
+             str(ply), "-o", str(out), "--model", str(model), "--resolution=16",
              "--formats=ply", "--nopreview", "--quiet"]
   env = dict(os.environ, JAX_PLATFORMS="cpu",
              JAXSC_COMPILATION_CACHE=cache, **env)
@@ -89,8 +91,10 @@ def runs(inputs, tmp_path_factory):
              for path in _entries(cache)}
   programs = _programs(cache)
   warm = _complete(inputs, folder / "warm", str(cache))
+  imports = _complete(inputs, folder / "imports", str(cache),
+                      "-X", "importtime")
   return {"off": off, "cold": cold, "warm": warm, "cache": cache,
-          "entries": entries, "programs": programs}
+          "entries": entries, "programs": programs, "imports": imports}
 
 
 def _programs(cache: pathlib.Path) -> dict[str, int]:
@@ -116,6 +120,23 @@ def test_second_process_loads_programs_from_the_cache(runs):
   assert _programs(runs["cache"]) == runs["programs"]
   for run in ("off", "cold", "warm"):
     assert "warning" not in runs[run]["stderr"]
+
+
+def _imported(stderr: str) -> set[str]:
+  """The modules a `-X importtime` process imported."""
+  return {line.rsplit("|", 1)[1].strip() for line in stderr.splitlines()
+          if line.startswith("import time:") and line.count("|") == 2}
+
+
+def test_a_warm_process_never_builds_the_model(runs):
+  # Its programs are all stored: it reads the weights from the file and
+  # calls them, without importing flax (a third of a second) or building
+  # the model (another quarter).
+  modules = _imported(runs["imports"]["stderr"])
+  assert "jax" in modules and "jaxsc.completion.programs" in modules
+  assert not any(m == "flax" or m.startswith("flax.") for m in modules)
+  assert "jaxsc.models.factory" not in modules
+  _same_output(runs["imports"], runs["cold"])
 
 
 def test_corrupt_entries_are_compiled_afresh_and_removed(runs, inputs,

@@ -2,6 +2,8 @@
 give a later process (here, a new store on the same folder) the same
 results without tracing again, and never a stale program."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -129,11 +131,18 @@ def test_a_model_completes_alike_through_stored_programs(model, tmp_path):
     first = programs.enable(tmp_path / "programs")
     stored = model().complete(**options)
     second = programs.enable(tmp_path / "programs")
-    again = model().complete(**options)
+    warm = model()
+    again = warm.complete(**options)
   finally:
     programs.enable(None)
   assert first.exported >= 2 and first.loaded == 0
   assert second.exported == 0 and second.loaded == first.exported
+  # The second store knew the file: its model ran the stored programs on
+  # the file's weights without being built; built on demand, it has them.
+  assert warm._built.cache_info().currsize == 0
+  for leaf, built in zip(warm._leaves, jax.tree.leaves(warm.params),
+                         strict=True):
+    np.testing.assert_array_equal(leaf, built)
   for result in (stored, again):
     np.testing.assert_array_equal(result.occupied_field,
                                   plain.occupied_field)
@@ -164,3 +173,39 @@ def test_a_stored_file_that_fails_to_run_is_traced_again(tmp_path, capsys):
   (wrong,) = (tmp_path / "other").glob("*" + programs.SUFFIX)
   path.write_bytes(wrong.read_bytes())
   _check_traced_again(tmp_path, capsys, "does not run")
+
+
+def _layout_files(folder):
+  return sorted(folder.glob("*" + programs.LAYOUT_SUFFIX))
+
+
+def test_a_layout_that_does_not_match_the_file_builds_the_model(
+    model, tmp_path, capsys):
+  import completion_helpers
+
+  view = completion_helpers.mug_view()[1]
+  options = dict(points=view.points_cam, resolution=16)
+  folder = tmp_path / "programs"
+  try:
+    programs.enable(folder)
+    reference = model().complete(**options)
+    (layout,) = _layout_files(folder)
+    data = json.loads(layout.read_text())
+    data["shapes"][0] = [7, 7]
+    layout.write_text(json.dumps(data))
+    programs.enable(folder)
+    wrong = model()
+    result = wrong.complete(**options)
+    assert wrong._built.cache_info().currsize == 1  # built, not trusted
+    layout.write_text("{not json")
+    programs.enable(folder)
+    corrupt = model()
+    again = corrupt.complete(**options)
+  finally:
+    programs.enable(None)
+  assert "does not read; removed" in capsys.readouterr().err
+  assert corrupt._built.cache_info().currsize == 1
+  # The build wrote the layout afresh.
+  assert json.loads(layout.read_text())["shapes"][0] != [7, 7]
+  for out in (result, again):
+    np.testing.assert_array_equal(out.labels, reference.labels)
