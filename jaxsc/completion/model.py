@@ -288,9 +288,18 @@ class Model:
              leaves: tuple, num_classes: int, padding: float) -> None:
     """What both constructors set; `build` returns `(functions, params)`
     (`occupancy.occupancy_functions`) and runs at most once."""
+    import jax
+
     from jaxsc.models import occupancy
 
-    self._built = functools.cache(build)
+    def eagerly():
+      # The first query may come inside a trace (a jit, an export): the
+      # model is then built and its weights placed as concrete arrays,
+      # never as that trace's values.
+      with jax.ensure_compile_time_eval():
+        return build()
+
+    self._built = functools.cache(eagerly)
     # The weights as the fields take them: the leaves of `params`.
     self._leaves = leaves
     self._queries = occupancy.with_flat_params(self._built, num_classes,

@@ -209,3 +209,29 @@ def test_a_layout_that_does_not_match_the_file_builds_the_model(
   assert json.loads(layout.read_text())["shapes"][0] != [7, 7]
   for out in (result, again):
     np.testing.assert_array_equal(out.labels, reference.labels)
+
+
+def test_a_known_model_traces_what_is_not_stored(model, tmp_path):
+  # A store that knows the file but not the program (another resolution):
+  # the model is built while the first query traces, its weights concrete
+  # arrays, and completes as a model loaded without any store.
+  import completion_helpers
+
+  view = completion_helpers.mug_view()[1]
+  folder = tmp_path / "programs"
+  try:
+    programs.enable(folder)
+    model().complete(points=view.points_cam, resolution=16)
+    store = programs.enable(folder)
+    known = model()
+    assert known._built.cache_info().currsize == 0
+    result = known.complete(points=view.points_cam, resolution=32)
+  finally:
+    programs.enable(None)
+  assert store.exported >= 1
+  assert known._built.cache_info().currsize == 1
+  assert not any(isinstance(leaf, jax.core.Tracer)
+                 for leaf in jax.tree.leaves(known.params))
+  plain = model().complete(points=view.points_cam, resolution=32)
+  np.testing.assert_array_equal(result.labels, plain.labels)
+  np.testing.assert_array_equal(result.occupied_field, plain.occupied_field)
