@@ -2,7 +2,7 @@
 # Rebuilds the committed default models (jaxsc/assets/models/) on the vessel
 # family, as they were made on the 2-core CPU (docs/default_models.md):
 #
-#   bash experiments/default_models.sh data   # ~35 min: train/val/test, stress, tuning, more objects
+#   bash experiments/default_models.sh data   # ~60 min: train/val/test, stress, tuning, more objects
 #   T32="--config.model.sizes.unet_start=32"
 #   HEADS=trinary EXTRA="$T32" STEPS=5500 bash experiments/default_models.sh train
 #   HEADS=trinary EXTRA="$T32" STEPS=9000 bash experiments/default_models.sh train
@@ -10,10 +10,11 @@
 #   then 2,000 steps of fine-tuning with handle queries (22 min), 3,000
 #   steps of the binary model from those weights (42 min), 2,000 more of
 #   the trinary model on stretched views (25 min) and 2,500 more of both
-#   with a wider stretch (63 min, both at once) and 3,000 more of both on
-#   800 more objects (71 min, both at once): the jaxsc train commands of
+#   with a wider stretch (63 min, both at once), 3,000 more of both on
+#   800 more objects (71 min, both at once) and 3,000 more on 1,600
+#   further objects (64 min, both at once): the jaxsc train commands of
 #   the README and docs/default_models.md; the last runs' model_best.*
-#   (runs/more/<head>/) are copied to runs/<head>/ before `tune`
+#   (runs/more2/<head>/) are copied to runs/<head>/ before `tune`
 #   bash experiments/default_models.sh tune   # thresholds on the tuning set
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
@@ -71,6 +72,11 @@ case "${1:-}" in
     jaxsc data -o "$DATA/vessels_more" --family vessels --num_objects 800 \
       --views_per_object 4 --instance_split 1,0,0 --view_split 1,0,0 \
       --seed 31 --workers 2 --quiet
+    # 1,600 further training objects, 2 views each (seed 41; 33 min beside
+    # other work): the extra directory of the fine-tuning after that.
+    jaxsc data -o "$DATA/vessels_more2" --family vessels --num_objects 1600 \
+      --views_per_object 2 --instance_split 1,0,0 --view_split 1,0,0 \
+      --seed 41 --workers 2 --quiet
     ;;
   train)
     mkdir -p "$RUNS"
