@@ -285,7 +285,11 @@ def test_command_errors(tmp_path, folder, capsys, monkeypatch):
 
 
 def test_command_serves_until_ctrl_c(folder, tmp_path):
-  env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE="off")
+  # PYTHONFAULTHANDLER: a process that does not stop is aborted below and
+  # prints every thread's stack (a rare hang after SIGINT, seen only in
+  # full test runs on a loaded machine, has not been caught yet).
+  env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE="off",
+             PYTHONFAULTHANDLER="1")
   process = subprocess.Popen(
     [sys.executable, "-m", "jaxsc.cli.main", "view", str(folder),
      "--port=0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -299,7 +303,12 @@ def test_command_serves_until_ctrl_c(folder, tmp_path):
     address = line.split()[0]
     assert _get(address + "/") == 200
     process.send_signal(signal.SIGINT)
-    out, err = process.communicate(timeout=60)
+    try:
+      out, err = process.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+      process.send_signal(signal.SIGABRT)
+      out, err = process.communicate(timeout=30)
+      pytest.fail(f"still running 60 s after SIGINT; its threads:\n{err}")
   finally:
     if process.poll() is None:
       process.kill()
