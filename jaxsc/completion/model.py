@@ -176,10 +176,13 @@ def _read_model(path: pathlib.Path):
   try:
     return params_io.load_model(path)
   except ValueError as err:
-    text = str(err)
-    prefix = f"{path}: "
-    raise InputError(path, text[len(prefix):] if text.startswith(prefix)
-                     else text) from None
+    raise _file_error(path, err) from None
+
+
+def _file_error(path: pathlib.Path, err: ValueError) -> InputError:
+  """The `InputError` of a model file's reader error, which names the file
+  itself ("<path>: problem")."""
+  return InputError(path, str(err).removeprefix(f"{path}: "))
 
 
 def default_batch_size(backend: str | None = None,
@@ -252,7 +255,7 @@ class Model:
     try:
       arrays, config = archive.read(path)
     except ValueError as err:
-      raise InputError(path, str(err).removeprefix(f"{path}: ")) from None
+      raise _file_error(path, err) from None
     try:
       names = [str(n) for n in layout["names"]]
       specs = [(tuple(shape), str(dtype)) for shape, dtype
