@@ -68,6 +68,13 @@ def main(argv: list[str]) -> int:
                COMMAND.quiet.value)
 
 
+# The kernel may hand Ctrl-C's SIGINT to any thread of the process, here
+# one of the server's. Python then runs its handler only when the main
+# thread next wakes, so one long sleep would outlast the signal by up to
+# its whole length: the rare hang of `jaxsc view` after Ctrl-C.
+_WAKE_S = 0.25
+
+
 def _sleep_until_interrupted() -> None:
   """Sleeps until Ctrl-C raises KeyboardInterrupt, under Python's own
   handler: `jaxsc.cli.main`'s ends the process at once, and the server
@@ -76,7 +83,7 @@ def _sleep_until_interrupted() -> None:
   with command.handling(() if ignored else (signal.SIGINT,),
                         signal.default_int_handler):
     while True:
-      time.sleep(3600)
+      time.sleep(_WAKE_S)
 
 
 def serve(folder: pathlib.Path, host: str = "127.0.0.1", port: int = 8080,

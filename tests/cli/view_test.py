@@ -13,6 +13,8 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 import urllib.error
 import urllib.request
 
@@ -284,10 +286,45 @@ def test_command_errors(tmp_path, folder, capsys, monkeypatch):
     viewer.start_server()
 
 
+class _Overslept(Exception):
+  pass
+
+
+@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
+                    reason="signal handlers need the main thread")
+def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
+  # The kernel may deliver a process's SIGINT to any of its threads. Sent
+  # to a helper thread here; Python's handler runs only when the main
+  # thread wakes, so the sleep must wake by itself. A watchdog signal to
+  # the main thread ends the test if it does not (the old hour-long sleep).
+  main_thread = threading.get_ident()
+
+  def alarm(*_):
+    raise _Overslept
+
+  def helper():
+    time.sleep(0.2)
+    signal.pthread_kill(threading.get_ident(), signal.SIGINT)
+    time.sleep(10)
+    signal.pthread_kill(main_thread, signal.SIGUSR1)
+
+  previous = signal.signal(signal.SIGUSR1, alarm)
+  thread = threading.Thread(target=helper, daemon=True)
+  start = time.monotonic()
+  try:
+    thread.start()
+    with pytest.raises(KeyboardInterrupt):
+      view_cli._sleep_until_interrupted()
+  finally:
+    signal.signal(signal.SIGUSR1, lambda *_: None)  # the helper may still fire
+  assert time.monotonic() - start < 5
+  signal.signal(signal.SIGUSR1, previous)
+
+
 def test_command_serves_until_ctrl_c(folder, tmp_path):
   # PYTHONFAULTHANDLER: a process that does not stop is aborted below and
-  # prints every thread's stack (a rare hang after SIGINT, seen only in
-  # full test runs on a loaded machine, has not been caught yet).
+  # prints every thread's stack. (The rare hang after SIGINT seen in full
+  # runs was a SIGINT taken by a server thread; the test above covers it.)
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE="off",
              PYTHONFAULTHANDLER="1")
   process = subprocess.Popen(
