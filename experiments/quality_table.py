@@ -17,8 +17,12 @@ row per shape group:
   jugs         kind "jug" (spouted, handled)
   handle-less  objects without a handle (cups, tumblers, bowls)
 
-with occupied IoU, uncertain IoU, Chamfer-L1 of the occupied mesh (x100,
-in ground-truth extents), and handle coverage: hidden-handle recall (the
+with occupied IoU, uncertain IoU (over every view where it is defined,
+and over the hidden-handle views alone: a handle-less cup looks like a mug
+whose handle is hidden, so a model that covers hidden handles predicts a
+region on cups too, where the truth has none and the view scores 0),
+Chamfer-L1 of the occupied mesh (x100, in ground-truth extents), and
+handle coverage: hidden-handle recall (the
 handle's volume inside mesh or uncertain region, over the group's
 hidden-handle views) with the uncertain volume / handle volume on those
 views, and visible-handle recall (over its visible-handle views). For
@@ -48,6 +52,7 @@ GROUPS = (
 COLUMNS = (
   ("occ IoU %", "occupied/iou", None, 100),
   ("unc IoU %", "uncertain/iou", None, 100),
+  ("unc IoU % (hidden)", "uncertain/iou", "hidden", 100),
   ("CD-L1 x100", "occupied/chamfer_l1", None, 100),
   ("hidden recall %", "handle/recall", "hidden", 100),
   ("unc vol / handle (hidden)", "handle/volume_ratio", "hidden", 1),
