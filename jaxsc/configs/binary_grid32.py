@@ -9,7 +9,9 @@ checkpoint of the best validation F1 (occupied, tau = 0.5) is kept, as the
 official code does. On this 2-core CPU a step takes tens of seconds
 (benchmarks/bm_train_step.py); train it on a GPU, or use cpu_binary.py.
 
-Result: not yet trained.
+Result: trained for 800 steps at batch 8 only (55 minutes on the 2-core
+CPU), docs/paper_results.md: a quarter below the committed tri-plane
+models' occupied IoU; the weights are in experiments/models/.
 """
 
 from jaxsc.configs import default

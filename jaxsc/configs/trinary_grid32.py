@@ -9,7 +9,9 @@ best validation F1 of the occupied class (tau = 0.5) selects the
 checkpoint, and the uncertain class is scored with p_uncertain >= 0.5.
 Tune both thresholds on the validation split afterwards (`jaxsc sweep`).
 
-Result: not yet trained.
+Result: trained for 800 steps at batch 8 only (55 minutes on the 2-core
+CPU), docs/paper_results.md: a quarter below the committed tri-plane
+models' occupied IoU; the weights are in experiments/models/.
 """
 
 from jaxsc.configs import default
