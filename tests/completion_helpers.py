@@ -168,3 +168,18 @@ def run_processes(commands: list[list[str]], timeout: float = 480
   """`start_processes` then `wait_processes`: the runs' `CompletedProcess`es.
   """
   return wait_processes(start_processes(commands), timeout)
+
+
+def terminal_command(*args: str) -> list[str]:
+  """`python -m jaxsc.cli.main ARGS` with SIGINT handled as in a terminal.
+
+  pytest-xdist's workers ignore SIGINT, and so does a shell for its
+  background jobs; a child inherits that, and jaxsc keeps an ignored
+  SIGINT ignored, so a test that sends Ctrl-C must restore it first.
+  """
+  import sys
+
+  start = ("import runpy, signal; "
+           "signal.signal(signal.SIGINT, signal.default_int_handler); "
+           "runpy.run_module('jaxsc.cli.main', run_name='__main__')")
+  return [sys.executable, "-c", start, *args]

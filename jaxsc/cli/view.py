@@ -68,10 +68,9 @@ def main(argv: list[str]) -> int:
                COMMAND.quiet.value)
 
 
-# The kernel may hand Ctrl-C's SIGINT to any thread of the process, here
-# one of the server's. Python then runs its handler only when the main
-# thread next wakes, so one long sleep would outlast the signal by up to
-# its whole length: the rare hang of `jaxsc view` after Ctrl-C.
+# A SIGINT taken by another thread than the main one (one of the server's,
+# e.g. sent with pthread_kill) runs Python's handler only when the main
+# thread next wakes; one long sleep would outlast it by up to its length.
 _WAKE_S = 0.25
 
 

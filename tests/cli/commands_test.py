@@ -201,15 +201,11 @@ def test_ctrl_c_during_start_up_stops_the_command(tmp_path):
   watched = tmp_path / "in"
   watched.mkdir()
   env = dict(os.environ, JAX_PLATFORMS="cpu")
-  # As `python -m jaxsc.cli.main`, with SIGINT handled as in a terminal:
-  # pytest-xdist's workers ignore it, and their children inherit that.
-  start = ("import runpy, signal; "
-           "signal.signal(signal.SIGINT, signal.default_int_handler); "
-           "runpy.run_module('jaxsc.cli.main', run_name='__main__')")
   for i, delay in enumerate((0.5, 1.5, 3.0)):
     process = subprocess.Popen(
-      [sys.executable, "-c", start, "complete", "--watch", str(watched),
-       "-o", str(tmp_path / f"out{i}"), "--quiet"],
+      completion_helpers.terminal_command(
+        "complete", "--watch", str(watched), "-o", str(tmp_path / f"out{i}"),
+        "--quiet"),
       stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(delay)
     process.send_signal(signal.SIGINT)

@@ -23,6 +23,8 @@ import pytest
 
 pytest.importorskip("viser")
 
+import completion_helpers  # noqa: E402
+
 from jaxsc.cli import main  # noqa: E402
 from jaxsc.cli import view as view_cli  # noqa: E402
 from jaxsc.completion import grasps as grasps_lib  # noqa: E402
@@ -309,6 +311,9 @@ def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
     signal.pthread_kill(main_thread, signal.SIGUSR1)
 
   previous = signal.signal(signal.SIGUSR1, alarm)
+  # As in a terminal: xdist's workers ignore SIGINT, and an ignored SIGINT
+  # stays ignored in `jaxsc view`.
+  previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
   thread = threading.Thread(target=helper, daemon=True)
   start = time.monotonic()
   try:
@@ -317,20 +322,23 @@ def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
       view_cli._sleep_until_interrupted()
   finally:
     signal.signal(signal.SIGUSR1, lambda *_: None)  # the helper may still fire
+    signal.signal(signal.SIGINT, previous_int)
   assert time.monotonic() - start < 5
   signal.signal(signal.SIGUSR1, previous)
 
 
 def test_command_serves_until_ctrl_c(folder, tmp_path):
-  # PYTHONFAULTHANDLER: a process that does not stop is aborted below and
-  # prints every thread's stack. (The rare hang after SIGINT seen in full
-  # runs was a SIGINT taken by a server thread; the test above covers it.)
+  # Started as from a terminal: a SIGINT ignored by whoever ran pytest
+  # (xdist's workers, a background job) stays ignored in `jaxsc view`, by
+  # design, and was the hang this test met in such runs. PYTHONFAULTHANDLER:
+  # a process that does not stop is aborted below and prints every thread's
+  # stack.
   env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE="off",
              PYTHONFAULTHANDLER="1")
   process = subprocess.Popen(
-    [sys.executable, "-m", "jaxsc.cli.main", "view", str(folder),
-     "--port=0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    env=env, cwd=tmp_path)
+    completion_helpers.terminal_command("view", str(folder), "--port=0"),
+    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    cwd=tmp_path)
   try:
     ready, _, _ = select.select([process.stdout], [], [], 120)
     assert ready, "no address printed"
