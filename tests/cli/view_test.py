@@ -295,11 +295,13 @@ class _Overslept(Exception):
 @pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
                     reason="signal handlers need the main thread")
 def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
-  # The kernel may deliver a process's SIGINT to any of its threads. Sent
-  # to a helper thread here; Python's handler runs only when the main
+  # A SIGINT taken by another thread than the main one (sent to a helper
+  # thread here with pthread_kill) runs Python's handler only when the main
   # thread wakes, so the sleep must wake by itself. A watchdog signal to
-  # the main thread ends the test if it does not (the old hour-long sleep).
+  # the main thread ends the test if it does not (the old hour-long sleep);
+  # it fires only while the sleep still runs, never after the test.
   main_thread = threading.get_ident()
+  woke = threading.Event()
 
   def alarm(*_):
     raise _Overslept
@@ -307,8 +309,8 @@ def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
   def helper():
     time.sleep(0.2)
     signal.pthread_kill(threading.get_ident(), signal.SIGINT)
-    time.sleep(10)
-    signal.pthread_kill(main_thread, signal.SIGUSR1)
+    if not woke.wait(10):
+      signal.pthread_kill(main_thread, signal.SIGUSR1)
 
   previous = signal.signal(signal.SIGUSR1, alarm)
   # As in a terminal: xdist's workers ignore SIGINT, and an ignored SIGINT
@@ -321,10 +323,11 @@ def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
     with pytest.raises(KeyboardInterrupt):
       view_cli._sleep_until_interrupted()
   finally:
-    signal.signal(signal.SIGUSR1, lambda *_: None)  # the helper may still fire
+    woke.set()
+    thread.join()
+    signal.signal(signal.SIGUSR1, previous)
     signal.signal(signal.SIGINT, previous_int)
   assert time.monotonic() - start < 5
-  signal.signal(signal.SIGUSR1, previous)
 
 
 def test_command_serves_until_ctrl_c(folder, tmp_path):
