@@ -107,8 +107,8 @@ def _completion(model, settings, grids, i, element):
     affine=affine)
   points = _gravity_points(element)
   return result_lib.CompletionResult(
-    source=f"view_{int(element['view'])}", occupied_mesh=occupied_mesh,
-    uncertain_mesh=uncertain_mesh, uncertain_points=np.zeros((0, 3)),
+    source=f"view_{int(element['view'])}", occupied_surface=occupied_mesh,
+    uncertain_surface=uncertain_mesh, uncertain_points=np.zeros((0, 3)),
     points=points, labels=labels,
     occupied_field=occupied.astype(np.float32),
     uncertain_field=uncertain.astype(np.float32),

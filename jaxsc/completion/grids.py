@@ -293,9 +293,9 @@ def _reference(params, fields, state, batch_size: int, padding: float,
   return values.reshape(batch_size, -1).mean(axis=1, keepdims=True)
 
 
-def region_meshes(occupied: np.ndarray, uncertain: np.ndarray,
-                  fields: methods.RegionFields, settings: Settings, *,
-                  padding: float, affine=None):
+def region_surfaces(occupied: np.ndarray, uncertain: np.ndarray,
+                    fields: methods.RegionFields, settings: Settings, *,
+                    padding: float, affine=None):
   """The occupied and the uncertain mesh of one view's grids.
 
   Marching cubes at the fields' levels; the uncertain mesh of a method
@@ -311,14 +311,22 @@ def region_meshes(occupied: np.ndarray, uncertain: np.ndarray,
     affine: optional `(4, 4)` net frame -> output frame.
 
   Returns:
-    `(occupied_mesh, uncertain_mesh)` trimeshes.
+    `(occupied_mesh, uncertain_mesh)` as `meshing.mesh.Mesh`es.
   """
-  occupied_mesh = marching.extract_mesh(
+  occupied_mesh = marching.extract(
     occupied, fields.occupied_level, padding=padding, affine=affine)
-  uncertain_mesh = marching.extract_mesh(
+  uncertain_mesh = marching.extract(
     uncertain, fields.uncertain_level, padding=padding, affine=affine)
   if methods.get(settings.method).filter_uncertain:
     uncertain_mesh = components.filter_components(
       uncertain_mesh, min_faces=settings.min_uncertain_faces(),
       min_fraction=0.5)
   return occupied_mesh, uncertain_mesh
+
+
+def region_meshes(occupied: np.ndarray, uncertain: np.ndarray,
+                  fields: methods.RegionFields, settings: Settings, *,
+                  padding: float, affine=None):
+  """`region_surfaces` as two `trimesh.Trimesh`es (the same arguments)."""
+  return tuple(mesh.to_trimesh() for mesh in region_surfaces(
+    occupied, uncertain, fields, settings, padding=padding, affine=affine))

@@ -41,14 +41,13 @@ import zipfile
 from typing import NamedTuple
 
 import numpy as np
-import trimesh
-from scipy import special
 
 from jaxsc import atomic
 from jaxsc.io import clouds
 from jaxsc.io.errors import InputError
 from jaxsc.meshing import export, marching
 from jaxsc.meshing.grid import interpolate
+from jaxsc.meshing.mesh import Mesh
 from jaxsc.uncertainty import measures
 
 LABELS_FILE = "labels.npz"
@@ -157,8 +156,9 @@ _HALF_NORMAL_LOGIT = float(np.log(_HALF_NORMAL / (1 - _HALF_NORMAL)))
 def probabilities(field) -> np.ndarray:
   """float16 sigmoid of a float32 logit field, any shape.
 
-  scipy's `expit` in float32: an eighth of `measures.sigmoid`'s time on a
-  128^3 grid (a saved result writes two), within one float16 step of it.
+  `1 / (1 + exp(-x))` in float32 (`_sigmoid`): half the time of scipy's
+  `expit` on a 128^3 grid (a saved result writes two) and a sixteenth of
+  `measures.sigmoid`'s, within one float16 step of it.
   Probabilities below float16's smallest normal number (6.1e-5) are
   stored as 0: most of a grid lies far from the object, and numpy turns
   such values into float16 subnormals about ten times slower.
@@ -172,13 +172,21 @@ def probabilities(field) -> np.ndarray:
     # Mostly near (an uncertain field is `level - margin` outside its
     # region): one pass over the grid, without the gather and scatter.
     # `~(p >= ...)` also zeroes NaN, which `near` leaves out.
-    p = special.expit(field)
+    p = _sigmoid(field)
     p[~(p >= _HALF_NORMAL)] = 0
     return p.astype(np.float16)
   out = np.zeros(field.shape, np.float16)
-  p = special.expit(field[near])
+  p = _sigmoid(field[near])
   out[near] = np.where(p < _HALF_NORMAL, np.float32(0), p)
   return out
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+  """float32 sigmoid; 0 (no overflow warning) far below zero."""
+  with np.errstate(over="ignore"):
+    p = np.exp(-x)
+  p += np.float32(1)
+  return np.reciprocal(p, out=p)
 
 
 def read_labels(path: str | os.PathLike) -> LabelGrids:
@@ -285,7 +293,7 @@ def result_fields(folder: pathlib.Path) -> dict:
     fields, labels=grids.labels,
     occupied_field=_logits(grids.occupied),
     uncertain_field=_logits(grids.uncertain),
-    occupied_mesh=occupied, uncertain_mesh=uncertain,
+    occupied_surface=occupied, uncertain_surface=uncertain,
     uncertain_points=ijk @ expected[:3, :3].T + expected[:3, 3],
     points=_scene_points(folder))
 
@@ -312,10 +320,6 @@ def _logits(probs) -> np.ndarray:
   return measures.logit(np.asarray(probs, np.float64)).astype(np.float32)
 
 
-def _empty() -> trimesh.Trimesh:
-  return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
-
-
 def _meshes(folder: pathlib.Path):
   """The occupied and uncertain meshes of a folder, empty where absent."""
   for fmt in export.MESH_FORMATS[:-1]:
@@ -323,24 +327,28 @@ def _meshes(folder: pathlib.Path):
     if all(p.is_file() for p in names):
       return tuple(_load_mesh(p) for p in names)
   scene = _scene(folder)
-  return tuple(_empty() if scene is None or name not in scene.geometry
-               else scene.geometry[name] for name in ("occupied",
-                                                       "uncertain"))
+  return tuple(Mesh.empty() if scene is None or name not in scene.geometry
+               else Mesh.of(scene.geometry[name])
+               for name in ("occupied", "uncertain"))
 
 
-def _load_mesh(path) -> trimesh.Trimesh:
+def _load_mesh(path) -> Mesh:
+  import trimesh
+
   try:
     mesh = trimesh.load(path, force="mesh", process=False)
   except Exception as err:  # trimesh raises many types on bad files
     raise InputError(path, f"unreadable mesh ({err})") from None
   # trimesh loads a mesh without faces as an empty Scene.
-  return mesh if isinstance(mesh, trimesh.Trimesh) else _empty()
+  return Mesh.of(mesh) if isinstance(mesh, trimesh.Trimesh) else Mesh.empty()
 
 
 def _scene(folder: pathlib.Path):
   path = folder / "scene.glb"
   if not path.is_file():
     return None
+  import trimesh
+
   try:
     return trimesh.load(path, force="scene")
   except Exception as err:  # trimesh raises many types on bad files

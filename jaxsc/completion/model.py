@@ -661,15 +661,15 @@ class Model:
     labels = (uncertain >= fields.uncertain_level).view(np.uint8) * np.uint8(2)
     labels[occupied >= fields.occupied_level] = 1
     affine = view.net_to_output
-    occupied_mesh, uncertain_mesh = grids.region_meshes(
+    occupied_mesh, uncertain_mesh = grids.region_surfaces(
       occupied, uncertain, fields, settings, padding=self.padding,
       affine=affine)
     centres = voxel_centres(labels, 2, self.padding)
     timings = dict(timings, prepare=view.seconds,
                    meshing=time.perf_counter() - clock)
     return CompletionResult(
-      source=view.capture.source, occupied_mesh=occupied_mesh,
-      uncertain_mesh=uncertain_mesh,
+      source=view.capture.source, occupied_surface=occupied_mesh,
+      uncertain_surface=uncertain_mesh,
       uncertain_points=cameras.apply_transform(affine, centres),
       points=cameras.apply_transform(view.out_from_camera, view.points),
       labels=labels, occupied_field=occupied.astype(np.float32),

@@ -24,10 +24,8 @@ import dataclasses
 import itertools
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
-import scipy.spatial
 
+from jaxsc.geometry import graphs
 from jaxsc.io.errors import InputError
 
 # A mug is 5-15 cm (the training range); clouds outside the wide range are
@@ -236,10 +234,7 @@ def cluster_labels(points: np.ndarray, gap: float) -> np.ndarray:
     rows.append(np.flatnonzero(hit))
     cols.append(order[pos[hit]])
   rows, cols = np.concatenate(rows), np.concatenate(cols)
-  graph = scipy.sparse.coo_matrix(
-    (np.ones(len(rows), bool), (rows, cols)), shape=(len(uniq),) * 2)
-  _, labels = scipy.sparse.csgraph.connected_components(graph,
-                                                        directed=False)
+  labels = graphs.connected_components(len(uniq), np.stack([rows, cols], 1))
   return labels[inverse.ravel()]
 
 
@@ -277,6 +272,10 @@ def statistical_inliers(points: np.ndarray, neighbors: int,
   k = min(neighbors, len(points) - 1)
   if k < 1:
     return np.ones(len(points), bool)
+  # Imported here: scipy is 0.4 s of start-up that a run without
+  # --remove_outliers does not need.
+  import scipy.spatial
+
   dist, _ = scipy.spatial.cKDTree(points).query(points, k=k + 1)
   mean = dist[:, 1:].mean(axis=1)
   return mean <= mean.mean() + std_ratio * mean.std()

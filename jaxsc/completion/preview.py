@@ -18,12 +18,12 @@ import os
 import pathlib
 
 import numpy as np
-import trimesh
 from PIL import Image, ImageDraw, ImageFont
 
 from jaxsc import atomic
 from jaxsc.geometry import cameras
 from jaxsc.meshing import marching
+from jaxsc.meshing import mesh as mesh_lib
 from jaxsc.render import raycast
 
 # (title, azimuth about z from +x, elevation), degrees, net frame: the
@@ -119,9 +119,8 @@ def write_preview(path: str | os.PathLike, result, grasps=()) -> None:
   path = pathlib.Path(path)
   to_net = np.linalg.inv(result.net_to_output)
   renderers = []
-  hands = (trimesh.util.concatenate(list(grasps)) if len(grasps)
-           else trimesh.Trimesh())
-  for mesh in (result.occupied_mesh, result.uncertain_mesh, hands):
+  hands = mesh_lib.concatenate(grasps)
+  for mesh in (result.occupied_surface, result.uncertain_surface, hands):
     renderers.append(raycast.Renderer(marching.transform_mesh(mesh, to_net))
                      if len(mesh.faces) else None)
   points = cameras.apply_transform(to_net, np.asarray(result.points))

@@ -36,12 +36,12 @@ import os
 import pathlib
 
 import numpy as np
-import trimesh
 
 from jaxsc import atomic
 from jaxsc.completion import lookup, methods
 from jaxsc.meshing import export
 from jaxsc.meshing.grid import VoxelGrid
+from jaxsc.meshing.mesh import Mesh
 
 # `--formats`: mesh formats of mesh.<fmt> and uncertain.<fmt>; glb is the
 # scene (its nodes are both meshes and the input points).
@@ -57,8 +57,10 @@ class CompletionResult:
 
   Attributes:
     source: the input's name (path, or "points"/"depth").
-    occupied_mesh: the occupied region, output frame and units.
-    uncertain_mesh: the uncertain region, same frame.
+    occupied_surface: the occupied region's `Mesh`, output frame and units
+      (`occupied_mesh`: the same as a trimesh).
+    uncertain_surface: the uncertain region's `Mesh`, same frame
+      (`uncertain_mesh`).
     uncertain_points: `(k, 3)` voxel centres of the uncertain region.
     points: `(n, 3)` the cleaned input points, output frame.
     labels: `(r, r, r)` uint8 grid, 0 free, 1 occupied, 2 uncertain,
@@ -87,8 +89,8 @@ class CompletionResult:
   """
 
   source: str
-  occupied_mesh: trimesh.Trimesh
-  uncertain_mesh: trimesh.Trimesh
+  occupied_surface: Mesh
+  uncertain_surface: Mesh
   uncertain_points: np.ndarray
   points: np.ndarray
   labels: np.ndarray
@@ -110,6 +112,21 @@ class CompletionResult:
   timings: dict = dataclasses.field(default_factory=dict)
   warnings: list = dataclasses.field(default_factory=list)
   operating_point: str = "iou"
+
+  def __post_init__(self):
+    self.occupied_surface = Mesh.of(self.occupied_surface)
+    self.uncertain_surface = Mesh.of(self.uncertain_surface)
+
+  @functools.cached_property
+  def occupied_mesh(self):
+    """The occupied region as a `trimesh.Trimesh` (built on first use:
+    writing a result never imports trimesh)."""
+    return self.occupied_surface.to_trimesh()
+
+  @functools.cached_property
+  def uncertain_mesh(self):
+    """The uncertain region as a `trimesh.Trimesh`."""
+    return self.uncertain_surface.to_trimesh()
 
   @property
   def name(self) -> str:
@@ -232,10 +249,10 @@ class CompletionResult:
       "points": self.counts,
       "volumes": {**self.volumes, "unit": f"{self.units}^3"},
       "meshes": {
-        "occupied": {"vertices": len(self.occupied_mesh.vertices),
-                     "faces": len(self.occupied_mesh.faces)},
-        "uncertain": {"vertices": len(self.uncertain_mesh.vertices),
-                      "faces": len(self.uncertain_mesh.faces)}},
+        "occupied": {"vertices": len(self.occupied_surface.vertices),
+                     "faces": len(self.occupied_surface.faces)},
+        "uncertain": {"vertices": len(self.uncertain_surface.vertices),
+                      "faces": len(self.uncertain_surface.faces)}},
       "uncertain_points": len(self.uncertain_points),
       "timings_s": {k: round(float(v), 4) for k, v in self.timings.items()},
       "warnings": list(self.warnings),
@@ -271,12 +288,12 @@ class CompletionResult:
                           hands) if preview else None
       for fmt in formats:
         if fmt == "glb":
-          export.write_scene(tmp / "scene.glb", self.occupied_mesh,
-                             self.uncertain_mesh, self.points,
+          export.write_scene(tmp / "scene.glb", self.occupied_surface,
+                             self.uncertain_surface, self.points,
                              grasps=hands)
         else:
-          export.write_mesh(tmp / f"mesh.{fmt}", self.occupied_mesh)
-          export.write_mesh(tmp / f"uncertain.{fmt}", self.uncertain_mesh)
+          export.write_mesh(tmp / f"mesh.{fmt}", self.occupied_surface)
+          export.write_mesh(tmp / f"uncertain.{fmt}", self.uncertain_surface)
       lookup.write_labels(tmp / lookup.LABELS_FILE, lookup.LabelGrids(
         self.labels, lookup.probabilities(self.occupied_field),
         lookup.probabilities(self.uncertain_field), self.index_to_output))

@@ -21,7 +21,6 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import spatial
 
 # Logit for query points outside the cube: the grid says nothing there, and
 # -1e6 is the value the official mesh extraction pads its grids with, so
@@ -234,6 +233,10 @@ def transfer_nearest_kdtree(points: np.ndarray, values: np.ndarray,
   h = half_extent(padding)
   axis = -h + (np.arange(resolution) + 0.5) * (2.0 * h / resolution)
   centres = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1)
+  # Imported here: the voxel net's module is loaded by every completion,
+  # which needs no k-d tree (scipy.spatial is a tenth of a start).
+  from scipy import spatial
+
   _, nearest = spatial.cKDTree(points).query(centres.reshape(-1, 3))
   return values[nearest].reshape(resolution, resolution, resolution)
 

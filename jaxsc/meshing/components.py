@@ -3,39 +3,59 @@
 Components are clusters of triangles connected through shared edges, as
 Open3D's `cluster_connected_triangles` (used by the official
 `vis_inference.py::process_mesh`) defines them; vertices must be merged, as
-marching cubes returns them.
+marching cubes returns them. Each function takes a `mesh.Mesh` or a
+trimesh and returns the same kind.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
-import trimesh
+
+from jaxsc.geometry import graphs
+from jaxsc.meshing import mesh as mesh_lib
 
 
-def face_components(mesh: trimesh.Trimesh) -> np.ndarray:
+def face_adjacency(faces) -> np.ndarray:
+  """Pairs of faces that share an edge, as trimesh's `face_adjacency`.
+
+  An edge counts only where exactly two faces hold it (a non-manifold edge
+  joins nothing), and a face is never its own neighbour.
+
+  Args:
+    faces: `(f, 3)` int vertex indices.
+
+  Returns:
+    `(p, 2)` int64 face pairs, each sorted.
+  """
+  faces = np.asarray(faces, np.int64).reshape(-1, 3)
+  edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+  owner = np.repeat(np.arange(len(faces)), 3)
+  codes = edges[:, 0] * (int(faces.max(initial=0)) + 1) + edges[:, 1]
+  order = np.argsort(codes, kind="stable")
+  codes = codes[order]
+  _, start, count = np.unique(codes, return_index=True, return_counts=True)
+  start = start[count == 2]
+  pairs = np.stack([owner[order[start]], owner[order[start + 1]]], axis=1)
+  return np.sort(pairs[pairs[:, 0] != pairs[:, 1]], axis=1)
+
+
+def face_components(mesh) -> np.ndarray:
   """Labels each triangle with its edge-connected component.
 
   Args:
     mesh: triangle mesh with `f` faces.
 
   Returns:
-    `(f,)` int component ids in `[0, k)`.
+    `(f,)` int component ids in `[0, k)`, numbered by each component's
+    first face.
   """
-  num_faces = len(mesh.faces)
-  if num_faces == 0:
+  faces = np.asarray(mesh.faces)
+  if len(faces) == 0:
     return np.zeros(0, np.int64)
-  pairs = np.asarray(mesh.face_adjacency, np.int64).reshape(-1, 2)
-  graph = scipy.sparse.coo_matrix(
-    (np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])),
-    shape=(num_faces, num_faces))
-  _, labels = scipy.sparse.csgraph.connected_components(graph,
-                                                        directed=False)
-  return labels.astype(np.int64)
+  return graphs.connected_components(len(faces), face_adjacency(faces))
 
 
-def select_faces(mesh: trimesh.Trimesh, keep) -> trimesh.Trimesh:
+def select_faces(mesh, keep):
   """The sub-mesh of the kept faces, without unreferenced vertices.
 
   Args:
@@ -47,12 +67,12 @@ def select_faces(mesh: trimesh.Trimesh, keep) -> trimesh.Trimesh:
   """
   faces = np.asarray(mesh.faces)[np.asarray(keep, bool)]
   used, inverse = np.unique(faces, return_inverse=True)
-  return trimesh.Trimesh(np.asarray(mesh.vertices)[used],
-                         inverse.reshape(-1, 3), process=False)
+  return mesh_lib.like(mesh, np.asarray(mesh.vertices)[used],
+                       inverse.reshape(-1, 3))
 
 
-def filter_components(mesh: trimesh.Trimesh, *, min_faces: int = 1000,
-                      min_fraction: float = 0.5) -> trimesh.Trimesh:
+def filter_components(mesh, *, min_faces: int = 1000,
+                      min_fraction: float = 0.5):
   """Removes small components, the official uncertain-region filter.
 
   A component is dropped if it has fewer than `min_faces` triangles or
@@ -84,7 +104,7 @@ def filter_components(mesh: trimesh.Trimesh, *, min_faces: int = 1000,
   return select_faces(mesh, ~drop[labels])
 
 
-def keep_largest(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+def keep_largest(mesh):
   """The component with the most triangles (first one on ties).
 
   Args:

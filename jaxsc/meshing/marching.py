@@ -7,14 +7,17 @@ the official generator does (pad -1e6). Vertices come out in the grid's
 frame (`VoxelGrid.index_to_points`: the net frame for model grids), then
 pass through an optional 4x4 affine to the caller's frame. Faces are wound
 so normals point out of the region (positive signed volume).
+
+`extract` returns a `mesh.Mesh` (no trimesh import: the completion path);
+`extract_mesh` the same as a `trimesh.Trimesh`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import skimage.measure
-import trimesh
 
+from jaxsc.meshing import mesh as mesh_lib
 from jaxsc.meshing.grid import VoxelGrid
 
 # Far below any logit a float32 network emits, and exactly representable.
@@ -37,11 +40,11 @@ def _check_values(values, level: float) -> np.ndarray:
   return values
 
 
-def transform_mesh(mesh: trimesh.Trimesh, affine) -> trimesh.Trimesh:
+def transform_mesh(mesh, affine):
   """Applies a 4x4 affine to a mesh's vertices, keeping normals outward.
 
   Args:
-    mesh: any triangle mesh.
+    mesh: a `mesh.Mesh` or a trimesh; the result is of the same kind.
     affine: `(4, 4)` matrix acting on column vectors `[x, y, z, 1]`.
 
   Returns:
@@ -55,9 +58,9 @@ def transform_mesh(mesh: trimesh.Trimesh, affine) -> trimesh.Trimesh:
   det = np.linalg.det(linear)
   if abs(det) < 1e-12:
     raise ValueError("affine: the linear part is singular")
-  vertices = mesh.vertices @ linear.T + affine[:3, 3]
-  faces = mesh.faces[:, ::-1] if det < 0 else mesh.faces
-  return trimesh.Trimesh(vertices, faces, process=False)
+  vertices = np.asarray(mesh.vertices) @ linear.T + affine[:3, 3]
+  faces = np.asarray(mesh.faces)
+  return mesh_lib.like(mesh, vertices, faces[:, ::-1] if det < 0 else faces)
 
 
 def _crop_to_region(values: np.ndarray, inside: np.ndarray
@@ -81,8 +84,8 @@ def _crop_to_region(values: np.ndarray, inside: np.ndarray
   return crop, np.asarray(lo, np.float64)
 
 
-def extract_mesh(values, level: float = 0.0, *, padding: float = 1.5,
-                 affine=None) -> trimesh.Trimesh:
+def extract(values, level: float = 0.0, *, padding: float = 1.5,
+            affine=None) -> mesh_lib.Mesh:
   """Meshes the region `{values >= level}` of a voxel-centre grid.
 
   Args:
@@ -100,8 +103,7 @@ def extract_mesh(values, level: float = 0.0, *, padding: float = 1.5,
   grid = VoxelGrid(values.shape[0], padding)
   inside = values >= level
   if not inside.any():
-    mesh = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
-                           process=False)
+    mesh = mesh_lib.Mesh.empty()
   else:
     crop, origin = _crop_to_region(values, inside)
     padded = np.pad(crop, 1, constant_values=PAD_VALUE)
@@ -109,8 +111,14 @@ def extract_mesh(values, level: float = 0.0, *, padding: float = 1.5,
     # with normals pointing down the gradient, out of the region.
     vertices, faces, _, _ = skimage.measure.marching_cubes(
       padded, level, gradient_direction="ascent")
-    mesh = trimesh.Trimesh(grid.index_to_points(vertices + (origin - 1.0)),
-                           faces.astype(np.int64), process=False)
+    mesh = mesh_lib.Mesh(grid.index_to_points(vertices + (origin - 1.0)),
+                         faces.astype(np.int64))
   if affine is not None:
     mesh = transform_mesh(mesh, affine)
   return mesh
+
+
+def extract_mesh(values, level: float = 0.0, *, padding: float = 1.5,
+                 affine=None):
+  """`extract` as a `trimesh.Trimesh` (the same arguments and arrays)."""
+  return extract(values, level, padding=padding, affine=affine).to_trimesh()

@@ -10,9 +10,12 @@ methods; the official trinary branch skips that filter
 
 from __future__ import annotations
 
-import trimesh
+from typing import TYPE_CHECKING
 
 from jaxsc.meshing import components, marching
+
+if TYPE_CHECKING:
+  import trimesh
 
 
 def extract_occupied(values, level: float = 0.0, *, padding: float = 1.5,

@@ -1,6 +1,7 @@
 """Depth, normal and face-index images of a mesh, by ray casting.
 
-`Renderer` builds trimesh's Embree intersector for one mesh once. A render
+`Renderer` builds an Embree scene (embreex) for one mesh once, as trimesh's
+`ray_pyembree` intersector does, without importing trimesh. A render
 under another object pose moves the rays into the object frame instead of
 moving the mesh, so posing an object (the ~37 rotated poses of the
 uncertain-region labels) never rebuilds the BVH. Only the pixels inside the
@@ -12,9 +13,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import trimesh
 
 from jaxsc.geometry import cameras
+from jaxsc.meshing.mesh import Mesh
 
 # Rays are only cast when every bounding-box corner lies at least this far
 # in front of the camera (metres); otherwise the whole image is cast.
@@ -107,18 +108,22 @@ class Renderer:
   """Ray-casts one mesh from any camera under any object pose.
 
   Args:
-    mesh: the mesh in its own (object) frame; any triangle soup works, the
-      BVH is built on first use and kept.
+    mesh: the mesh in its own (object) frame, a `meshing.mesh.Mesh` or a
+      trimesh; any triangle soup works.
   """
 
-  def __init__(self, mesh: trimesh.Trimesh):
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-      raise ValueError("Renderer: mesh must be a trimesh.Trimesh with faces")
+  def __init__(self, mesh):
+    if not hasattr(mesh, "faces") or len(mesh.faces) == 0:
+      raise ValueError("Renderer: mesh must be a triangle mesh with faces")
     self.mesh = mesh
-    self._intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh)
-    self._v0 = np.asarray(mesh.triangles[:, 0], dtype=np.float64)
-    self._face_normals = np.asarray(mesh.face_normals, dtype=np.float64)
-    self._corners = trimesh.bounds.corners(mesh.bounds)
+    surface = Mesh.of(mesh)
+    self._scene = _EmbreeScene(surface)
+    self._v0 = surface.triangles[:, 0]
+    self._face_normals = surface.face_normals
+    lo, hi = surface.bounds
+    self._corners = np.array([[x, y, z] for x in (lo[0], hi[0])
+                              for y in (lo[1], hi[1])
+                              for z in (lo[2], hi[2])])
 
   def render(self, intrinsics: cameras.Intrinsics,
              world_to_camera: np.ndarray,
@@ -170,8 +175,7 @@ class Renderer:
     origin = camera_to_object[:3, 3]
     dirs = cameras.apply_rotation(camera_to_object, rays_cam)
     origins = np.broadcast_to(origin, dirs.shape)
-    face = self._intersector.intersects_first(origins, dirs)
-    face = np.asarray(face, dtype=np.int32)
+    face = np.asarray(self._scene.first_hits(origins, dirs), dtype=np.int32)
     depth = np.zeros(len(face))
     hit = face >= 0
     n = self._face_normals[face[hit]]
@@ -196,3 +200,42 @@ class Renderer:
     facing = np.einsum("ij,ij->i", normals, rays_cam) > 0
     normals[facing] *= -1
     return normals.astype(np.float32)
+
+
+class _EmbreeScene:
+  """First hits on a mesh, as trimesh's `RayMeshIntersector.intersects_first`
+  computes them (the same float32 rounding, so the same faces are hit).
+
+  Embree works in float32, so the mesh is moved to start at the origin and
+  scaled to a diagonal of 100 first, and each ray with it.
+  """
+
+  def __init__(self, mesh: Mesh):
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    lo, hi = mesh.bounds
+    self._scale = 100.0 / float(np.linalg.norm(hi - lo))
+    self._origin = mesh.vertices.min(axis=0)
+    self._scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene=self._scene,
+                 vertices=((mesh.vertices - self._origin)
+                           * self._scale).astype(np.float32),
+                 indices=mesh.faces.astype(np.int32))
+
+  def first_hits(self, origins: np.ndarray, directions: np.ndarray
+                 ) -> np.ndarray:
+    """`(n,)` index of the face each ray hits first, -1 for none.
+
+    Args:
+      origins: `(n, 3)` ray origins.
+      directions: `(n, 3)` ray directions (any length).
+    """
+    origins = np.array(origins, np.float32)
+    directions = np.array(directions, np.float32)
+    norm = np.sqrt(np.dot(directions * directions, [1.0, 1.0, 1.0]))
+    norm[norm > 1e-13] **= -1
+    directions = directions * norm.reshape((-1, 1))
+    scaled = (origins.astype(np.float64) - self._origin) * self._scale
+    return self._scene.run(scaled.astype(np.float32),
+                           directions.astype(np.float32))

@@ -3,6 +3,7 @@
 import json
 import os
 import pathlib
+import subprocess
 import sys
 
 import jax
@@ -134,6 +135,33 @@ def test_outputs_and_the_upright_assumption(tmp_path, model_path, view,
   assert "assumed an upright camera" in capsys.readouterr().err
   scene = trimesh.load(folder / "scene.glb")
   assert "points" in scene.geometry
+
+
+# What a `jaxsc complete` process must never import: trimesh with the
+# scipy and networkx it brings is most of a second of a warm start.
+_HEAVY = ("trimesh", "scipy.sparse", "scipy.spatial", "networkx")
+
+
+def test_a_completing_process_imports_no_trimesh_or_scipy(tmp_path,
+                                                          model_path, view):
+  clouds.write_cloud(tmp_path / "scan.ply", view.points_cam)
+  code = ("import sys; from jaxsc.cli import main; sys.argv = ['jaxsc', "
+          f"'complete', {str(tmp_path / 'scan.ply')!r}, '-o', "
+          f"{str(tmp_path / 'out')!r}, '--model', {str(model_path)!r}, "
+          f"{RES!r}, '--quiet']\n"
+          "try:\n  main.run()\nexcept SystemExit as e:\n  assert not e.code\n"
+          f"print([m for m in {_HEAVY!r} if m in sys.modules])")
+  env = dict(os.environ, JAX_PLATFORMS="cpu", JAXSC_COMPILATION_CACHE="off",
+             JAX_DISABLE_MOST_OPTIMIZATIONS="1")
+  out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                       capture_output=True, text=True, timeout=300)
+  assert out.stdout.strip().splitlines()[-1] == "[]", out.stderr
+  folder = tmp_path / "out" / "scan"
+  assert (folder / "preview.png").is_file()
+  scene = trimesh.load(folder / "scene.glb")
+  assert {"occupied", "points"} <= set(scene.geometry)
+  mesh = trimesh.load(folder / "mesh.ply", process=False)
+  assert len(mesh.faces) > 0 and mesh.is_watertight
 
 
 def test_vector_flags_and_units(tmp_path, model_path, view):

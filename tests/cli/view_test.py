@@ -63,10 +63,10 @@ def synthetic_result(resolution: int = 32) -> CompletionResult:
   centres_2 = result_lib.voxel_centres(labels, 2, PADDING)
   return CompletionResult(
     source="ball.ply",
-    occupied_mesh=marching.extract_mesh(occupied, levels[0],
-                                        padding=PADDING, affine=to_output),
-    uncertain_mesh=marching.extract_mesh(uncertain, levels[1],
-                                         padding=PADDING, affine=to_output),
+    occupied_surface=marching.extract(occupied, levels[0], padding=PADDING,
+                                      affine=to_output),
+    uncertain_surface=marching.extract(uncertain, levels[1],
+                                       padding=PADDING, affine=to_output),
     uncertain_points=centres_2 @ to_output[:3, :3].T + to_output[:3, 3],
     points=seen @ to_output[:3, :3].T + to_output[:3, 3], labels=labels,
     occupied_field=occupied, uncertain_field=uncertain,

@@ -59,7 +59,7 @@ def synthetic_result(units: str = "m", frame: str = "world"
   points = points[points[:, 0] < -0.01]
   scaled = [m.copy().apply_scale(factor) for m in (body, handle)]
   return CompletionResult(
-    source="cylinder", occupied_mesh=scaled[0], uncertain_mesh=scaled[1],
+    source="cylinder", occupied_surface=scaled[0], uncertain_surface=scaled[1],
     uncertain_points=np.argwhere(labels == 2) @ to_output[:3, :3].T
     + to_output[:3, 3], points=points * factor,
     labels=labels,

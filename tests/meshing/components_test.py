@@ -6,6 +6,7 @@ import trimesh
 from absl.testing import absltest
 
 from jaxsc.meshing import components
+from jaxsc.meshing.mesh import Mesh
 
 
 def _sphere(centre, subdivisions):
@@ -65,6 +66,41 @@ class ComponentsTest(absltest.TestCase):
       components.filter_components(self.main, min_fraction=1.5)
     with pytest.raises(ValueError, match="min_faces"):
       components.filter_components(self.main, min_faces=-1)
+
+
+
+def test_adjacency_and_labels_equal_trimesh_and_scipy():
+  """Face pairs as trimesh's `face_adjacency` (an edge of three faces joins
+  none), labels as scipy numbers them, on a Mesh and a trimesh alike."""
+  import scipy.sparse
+  import scipy.sparse.csgraph
+
+  parts = [_sphere([0, 0, 0], 3), _sphere([0.5, 0, 0], 1),
+           _sphere([0, 0.5, 0], 2)]
+  # A fin on one of the big sphere's edges: that edge now has three faces.
+  big = parts[0]
+  a, b = big.faces[0, :2]
+  fin = trimesh.Trimesh(np.vstack([big.vertices, [[0.3, 0.3, 0.3]]]),
+                        np.vstack([big.faces, [[a, b, len(big.vertices)]]]),
+                        process=False)
+  mesh = _union(fin, *parts[1:])
+  ours = components.face_adjacency(mesh.faces)
+  theirs = np.asarray(mesh.face_adjacency)
+  np.testing.assert_array_equal(ours[np.lexsort(ours.T[::-1])],
+                                theirs[np.lexsort(theirs.T[::-1])])
+  graph = scipy.sparse.coo_matrix(
+    (np.ones(len(theirs), bool), (theirs[:, 0], theirs[:, 1])),
+    shape=(len(mesh.faces),) * 2)
+  expected = scipy.sparse.csgraph.connected_components(graph,
+                                                       directed=False)[1]
+  np.testing.assert_array_equal(components.face_components(mesh), expected)
+  light = Mesh.of(mesh)
+  np.testing.assert_array_equal(components.face_components(light), expected)
+  kept = components.keep_largest(light)
+  assert isinstance(kept, Mesh)
+  assert isinstance(components.keep_largest(mesh), trimesh.Trimesh)
+  np.testing.assert_array_equal(kept.faces,
+                                components.keep_largest(mesh).faces)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from jaxsc.geometry import cameras
+from jaxsc.meshing.mesh import Mesh
 from jaxsc.render import raycast
 
 _INTR = cameras.KINECT.scaled(0.25)  # 160x120 keeps the tests fast
@@ -62,14 +63,14 @@ def test_sphere_depth_and_normals_match_closed_form():
 
 def test_object_pose_moves_rays_not_mesh(unit_sphere, monkeypatch):
   builds = []
-  original = trimesh.ray.ray_pyembree._EmbreeWrap
+  original = raycast._EmbreeScene
 
   class CountingWrap(original):
     def __init__(self, *args, **kwargs):
       builds.append(1)
       super().__init__(*args, **kwargs)
 
-  monkeypatch.setattr(trimesh.ray.ray_pyembree, "_EmbreeWrap", CountingWrap)
+  monkeypatch.setattr(raycast, "_EmbreeScene", CountingWrap)
   renderer = raycast.Renderer(trimesh.creation.icosphere(subdivisions=5))
   world_to_camera = cameras.look_at((0.6, 0.2, 0.3), (0.0, 0.0, 0.0))
   for center_world, radius in [((0.0, 0.0, 0.0), 0.1),
@@ -197,6 +198,32 @@ def test_composite_keeps_nearest_hit():
   np.testing.assert_allclose(image.depth[a.hit], 0.475, atol=1e-6)
   np.testing.assert_allclose(image.depth[source == 1], 0.595, atol=1e-6)
   assert (image.face[source < 0] == -1).all()
+
+
+def test_first_hits_equal_trimesh_intersector():
+  """The Embree scene built without trimesh hits the faces trimesh's
+  intersector hits, a Mesh renders as its trimesh does, and normals and
+  bounds follow trimesh's rules (a degenerate face gets a zero normal)."""
+  sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+  sphere.apply_translation((0.1, -0.2, 1.5))
+  rng = np.random.default_rng(3)
+  origins = rng.normal(size=(4000, 3)) * 0.05
+  dirs = (0.4 * rng.normal(size=(4000, 3))
+          + np.array([0.1, -0.2, 1.5]) - origins)
+  ours = raycast._EmbreeScene(Mesh.of(sphere)).first_hits(origins, dirs)
+  theirs = trimesh.ray.ray_pyembree.RayMeshIntersector(
+    sphere).intersects_first(origins, dirs)
+  assert (ours >= 0).sum() > 1000 and (ours < 0).sum() > 100
+  np.testing.assert_array_equal(ours, theirs)
+  a = raycast.Renderer(sphere).render(_INTR, np.eye(4))
+  b = raycast.Renderer(Mesh.of(sphere)).render(_INTR, np.eye(4))
+  np.testing.assert_array_equal(a.face, b.face)
+  np.testing.assert_array_equal(a.depth, b.depth)
+  flat = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0],
+                          [5, 5, 5]], [[0, 1, 2], [0, 1, 3]], process=False)
+  np.testing.assert_array_equal(Mesh.of(flat).face_normals,
+                                flat.face_normals)
+  np.testing.assert_array_equal(Mesh.of(flat).bounds, flat.bounds)
 
 
 def test_renderer_rejects_empty_mesh():
