@@ -293,7 +293,8 @@ def is_bag_folder(path: pathlib.Path) -> bool:
 
 class _Stopper:
   """SIGINT and SIGTERM while it is entered: the first asks the watch to
-  stop between views, a second abandons the view (KeyboardInterrupt)."""
+  stop between views, a second abandons the view (KeyboardInterrupt). An
+  ignored SIGINT is left ignored."""
 
   def __init__(self, quiet: bool):
     self.signal: str | None = None
@@ -301,8 +302,12 @@ class _Stopper:
     self._quiet = quiet
 
   def __enter__(self) -> _Stopper:
-    self._handling = command.handling((signal.SIGINT, signal.SIGTERM),
-                                      self._handle)
+    # An ignored SIGINT (a shell's background job) stays ignored, as in
+    # every other command; SIGTERM still stops the watch.
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    self._handling = command.handling(
+      (signal.SIGTERM,) if ignored else (signal.SIGINT, signal.SIGTERM),
+      self._handle)
     self._handling.__enter__()
     return self
 

@@ -277,10 +277,10 @@ class _Log:
     self.lines.append(text)
 
 
-@pytest.mark.parametrize("signals", [1, 2])
-def test_signals_stop_the_watch(tmp_path, signals):
-  """One SIGINT finishes the view in progress, a second abandons it; no
-  half-written result folder either way, and exit status 0."""
+def _watch_sending(tmp_path, sent):
+  """Watches two inputs whose first completion sends itself `sent` (signal
+  numbers) halfway through writing its folder; returns `(status, handled,
+  log)`."""
   (tmp_path / "in").mkdir()
   out = tmp_path / "out"
   for name in ("a.ply", "b.ply"):
@@ -292,24 +292,53 @@ def test_signals_stop_the_watch(tmp_path, signals):
       handled.append(name)
       with atomic.replacing_folder(out / name) as folder:
         (folder / "half.txt").write_text("1")
-        for _ in range(signals):
-          os.kill(os.getpid(), signal.SIGINT)
+        for number in sent:
+          os.kill(os.getpid(), number)
         (folder / "result.json").write_text("{}")
 
   log = _Log()
-  before = signal.getsignal(signal.SIGINT)
   status = watch.watch(tmp_path / "in", complete_items,
                        is_done=lambda path, name: (
                          out / name / "result.json").is_file(),
                        needs_sidecar=True, interval=0.01, batch_size=1,
                        log=log)
+  return status, handled, log
+
+
+@pytest.mark.parametrize("signals", [1, 2])
+def test_signals_stop_the_watch(tmp_path, signals):
+  """One SIGINT finishes the view in progress, a second abandons it; no
+  half-written result folder either way, and exit status 0."""
+  # As in a terminal: pytest-xdist's workers ignore SIGINT.
+  before = signal.signal(signal.SIGINT, signal.default_int_handler)
+  try:
+    status, handled, log = _watch_sending(tmp_path,
+                                          [signal.SIGINT] * signals)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+  finally:
+    signal.signal(signal.SIGINT, before)
   assert status == 0 and handled == ["a"]
-  assert signal.getsignal(signal.SIGINT) is before
-  assert os.listdir(out) == ([] if signals == 2 else ["a"])
+  assert os.listdir(tmp_path / "out") == ([] if signals == 2 else ["a"])
   summary = log.lines[-1]
   assert summary.startswith("watch stopped by SIGINT: ")
   assert ("abandoned" in summary) == (signals == 2)
   assert sorted(os.listdir(tmp_path / "in")) == ["a.ply", "b.ply"]
+
+
+def test_an_ignored_sigint_stays_ignored(tmp_path):
+  """A watch started as a shell's background job (SIGINT ignored) keeps
+  ignoring it, as every other command does; SIGTERM still stops it."""
+  before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+  try:
+    status, handled, log = _watch_sending(
+      tmp_path, [signal.SIGINT, signal.SIGTERM])
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+  finally:
+    signal.signal(signal.SIGINT, before)
+  assert status == 0 and handled == ["a"]
+  assert os.listdir(tmp_path / "out") == ["a"]
+  assert log.lines[-1].startswith("watch stopped by SIGTERM: ")
+  assert "abandoned" not in log.lines[-1]
 
 
 def _run(*args):
@@ -350,9 +379,11 @@ def test_the_watch_end_to_end(tmp_path, trinary_model_path, table_view):
   _cloud(outside / "away.ply", 3)
   err_path = tmp_path / "stderr.txt"
   env = dict(os.environ, JAX_PLATFORMS="cpu")
-  command = [sys.executable, "-m", "jaxsc.cli.main", "complete", "--watch",
-             str(inputs), "-o", str(out), "--model", str(trinary_model_path),
-             "--resolution=32", "--nopreview", "--formats=ply"]
+  # Started with SIGINT handled: an ignored one (xdist) stays ignored.
+  command = completion_helpers.terminal_command(
+    "complete", "--watch", str(inputs), "-o", str(out), "--model",
+    str(trinary_model_path), "--resolution=32", "--nopreview",
+    "--formats=ply")
   with open(err_path, "w") as err:
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
                                stderr=err, text=True)
