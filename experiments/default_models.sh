@@ -35,6 +35,10 @@
 # DATA and RUNS (default data/, runs/) say where the datasets and runs go.
 # The committed models are procedural-only: no mesh downloads.
 set -euo pipefail
+# Every step calls the `jaxsc` command: fail at once, not after an hour.
+command -v jaxsc > /dev/null || {
+  echo "$0: no jaxsc command on PATH; activate the environment that has" \
+       "jaxsc installed (. .venv/bin/activate)" >&2; exit 1; }
 
 DATA=${DATA:-data}
 RUNS=${RUNS:-runs}
