@@ -66,17 +66,21 @@ def _ply(mesh: Mesh) -> bytes:
           + faces.tobytes())
 
 
+def _lines(fmt: str, rows: np.ndarray) -> str:
+  """`fmt` (one row's line) filled with each row of `rows`, in one
+  C-level format call rather than one f-string per row."""
+  return (fmt * len(rows)) % tuple(rows.ravel().tolist())
+
+
 def _obj(mesh: Mesh) -> bytes:
-  lines = [f"v {x:.8f} {y:.8f} {z:.8f}" for x, y, z in mesh.vertices]
-  lines += [f"f {a} {b} {c}" for a, b, c in mesh.faces + 1]
-  return ("\n".join(lines) + "\n").encode()
+  return (_lines("v %.8f %.8f %.8f\n", mesh.vertices)
+          + _lines("f %d %d %d\n", mesh.faces + 1)).encode()
 
 
 def _off(mesh: Mesh) -> bytes:
-  lines = ["OFF", f"{len(mesh.vertices)} {len(mesh.faces)} 0"]
-  lines += [f"{x:.10f} {y:.10f} {z:.10f}" for x, y, z in mesh.vertices]
-  lines += [f"3 {a} {b} {c}" for a, b, c in mesh.faces]
-  return ("\n".join(lines) + "\n").encode()
+  return (f"OFF\n{len(mesh.vertices)} {len(mesh.faces)} 0\n"
+          + _lines("%.10f %.10f %.10f\n", mesh.vertices)
+          + _lines("3 %d %d %d\n", mesh.faces)).encode()
 
 
 def _stl(mesh: Mesh) -> bytes:
