@@ -11,10 +11,11 @@
 #   steps of the binary model from those weights (42 min), 2,000 more of
 #   the trinary model on stretched views (25 min) and 2,500 more of both
 #   with a wider stretch (63 min, both at once), 3,000 more of both on
-#   800 more objects (71 min, both at once) and 3,000 more on 1,600
-#   further objects (64 min, both at once): the jaxsc train commands of
-#   the README and docs/default_models.md; the last runs' model_best.*
-#   (runs/more2/<head>/) are copied to runs/<head>/ before `tune`
+#   800 more objects (71 min, both at once), 3,000 more on 1,600
+#   further objects (64 min, both at once) and 3,000 more on 1,600 again
+#   (55 min, both at once): the jaxsc train commands of the README and
+#   docs/default_models.md; the last runs' model_best.* (runs/more3/<head>/)
+#   are copied to runs/<head>/ before `tune`
 #   bash experiments/default_models.sh tune   # thresholds on the tuning set
 #   bash experiments/default_models.sh eval   # test and stress tables
 #
@@ -81,6 +82,11 @@ case "${1:-}" in
     jaxsc data -o "$DATA/vessels_more2" --family vessels --num_objects 1600 \
       --views_per_object 2 --instance_split 1,0,0 --view_split 1,0,0 \
       --seed 41 --workers 2 --quiet
+    # 1,600 more again (seed 51; 25 min): the last fine-tuning's third
+    # extra directory.
+    jaxsc data -o "$DATA/vessels_more3" --family vessels --num_objects 1600 \
+      --views_per_object 2 --instance_split 1,0,0 --view_split 1,0,0 \
+      --seed 51 --workers 2 --quiet
     ;;
   train)
     mkdir -p "$RUNS"
