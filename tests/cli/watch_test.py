@@ -180,12 +180,18 @@ def _watch_in_process(inputs, out, model, drive):
     finally:
       os.kill(os.getpid(), signal.SIGINT)
 
+  # SIGINT as a terminal has it: xdist's workers ignore it, and the
+  # watch keeps an ignored SIGINT ignored.
+  before = signal.signal(signal.SIGINT, signal.default_int_handler)
   thread = threading.Thread(target=driver)
   thread.start()
-  status = _run("--watch", inputs, "-o", out, "--model", model,
-                "--topic=/points", "--resolution=32", "--nopreview",
-                "--formats=ply", "--quiet", "--watch_interval=0.02")
-  thread.join()
+  try:
+    status = _run("--watch", inputs, "-o", out, "--model", model,
+                  "--topic=/points", "--resolution=32", "--nopreview",
+                  "--formats=ply", "--quiet", "--watch_interval=0.02")
+  finally:
+    thread.join()
+    signal.signal(signal.SIGINT, before)
   return status, failures
 
 
