@@ -11,6 +11,7 @@ with the folder on `sys.path`, as they import `common`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 
@@ -183,3 +184,18 @@ def terminal_command(*args: str) -> list[str]:
            "signal.signal(signal.SIGINT, signal.default_int_handler); "
            "runpy.run_module('jaxsc.cli.main', run_name='__main__')")
   return [sys.executable, "-c", start, *args]
+
+
+@contextlib.contextmanager
+def sigint_handled_by(handler):
+  """SIGINT's handler is `handler` while the block runs, then the one
+  before: `signal.default_int_handler` as in a terminal (xdist's workers
+  ignore SIGINT, and jaxsc keeps an ignored SIGINT ignored), or
+  `signal.SIG_IGN` as in a background job."""
+  import signal
+
+  before = signal.signal(signal.SIGINT, handler)
+  try:
+    yield
+  finally:
+    signal.signal(signal.SIGINT, before)

@@ -287,6 +287,14 @@ def handling(numbers: Sequence[int], handler) -> Iterator[None]:
       signal.signal(number, old)
 
 
+def sigint_unless_ignored() -> tuple[int, ...]:
+  """`(SIGINT,)`, or `()` where SIGINT is ignored (a shell's background
+  job, nohup): the signals a command's own Ctrl-C handling may take over,
+  so that an ignored SIGINT stays ignored in every command."""
+  ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+  return () if ignored else (signal.SIGINT,)
+
+
 def exit_on_interrupt(program: str) -> contextlib.AbstractContextManager:
   """While the block runs, Ctrl-C ends the process at once: one line,
   status 130.

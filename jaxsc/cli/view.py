@@ -78,8 +78,7 @@ def _sleep_until_interrupted() -> None:
   """Sleeps until Ctrl-C raises KeyboardInterrupt, under Python's own
   handler: `jaxsc.cli.main`'s ends the process at once, and the server
   is stopped here first. An ignored SIGINT stays ignored."""
-  ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-  with command.handling(() if ignored else (signal.SIGINT,),
+  with command.handling(command.sigint_unless_ignored(),
                         signal.default_int_handler):
     while True:
       time.sleep(_WAKE_S)

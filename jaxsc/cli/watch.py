@@ -302,12 +302,9 @@ class _Stopper:
     self._quiet = quiet
 
   def __enter__(self) -> _Stopper:
-    # An ignored SIGINT (a shell's background job) stays ignored, as in
-    # every other command; SIGTERM still stops the watch.
-    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    # SIGTERM stops the watch even where SIGINT is ignored.
     self._handling = command.handling(
-      (signal.SIGTERM,) if ignored else (signal.SIGINT, signal.SIGTERM),
-      self._handle)
+      (*command.sigint_unless_ignored(), signal.SIGTERM), self._handle)
     self._handling.__enter__()
     return self
 

@@ -313,20 +313,17 @@ def test_ctrl_c_caught_by_another_thread_still_stops_the_sleep():
       signal.pthread_kill(main_thread, signal.SIGUSR1)
 
   previous = signal.signal(signal.SIGUSR1, alarm)
-  # As in a terminal: xdist's workers ignore SIGINT, and an ignored SIGINT
-  # stays ignored in `jaxsc view`.
-  previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
   thread = threading.Thread(target=helper, daemon=True)
   start = time.monotonic()
-  try:
-    thread.start()
-    with pytest.raises(KeyboardInterrupt):
-      view_cli._sleep_until_interrupted()
-  finally:
-    woke.set()
-    thread.join()
-    signal.signal(signal.SIGUSR1, previous)
-    signal.signal(signal.SIGINT, previous_int)
+  with completion_helpers.sigint_handled_by(signal.default_int_handler):
+    try:
+      thread.start()
+      with pytest.raises(KeyboardInterrupt):
+        view_cli._sleep_until_interrupted()
+    finally:
+      woke.set()
+      thread.join()
+      signal.signal(signal.SIGUSR1, previous)
   assert time.monotonic() - start < 5
 
 

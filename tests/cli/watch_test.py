@@ -180,18 +180,15 @@ def _watch_in_process(inputs, out, model, drive):
     finally:
       os.kill(os.getpid(), signal.SIGINT)
 
-  # SIGINT as a terminal has it: xdist's workers ignore it, and the
-  # watch keeps an ignored SIGINT ignored.
-  before = signal.signal(signal.SIGINT, signal.default_int_handler)
   thread = threading.Thread(target=driver)
-  thread.start()
-  try:
-    status = _run("--watch", inputs, "-o", out, "--model", model,
-                  "--topic=/points", "--resolution=32", "--nopreview",
-                  "--formats=ply", "--quiet", "--watch_interval=0.02")
-  finally:
-    thread.join()
-    signal.signal(signal.SIGINT, before)
+  with completion_helpers.sigint_handled_by(signal.default_int_handler):
+    thread.start()
+    try:
+      status = _run("--watch", inputs, "-o", out, "--model", model,
+                    "--topic=/points", "--resolution=32", "--nopreview",
+                    "--formats=ply", "--quiet", "--watch_interval=0.02")
+    finally:
+      thread.join()
   return status, failures
 
 
@@ -315,14 +312,10 @@ def _watch_sending(tmp_path, sent):
 def test_signals_stop_the_watch(tmp_path, signals):
   """One SIGINT finishes the view in progress, a second abandons it; no
   half-written result folder either way, and exit status 0."""
-  # As in a terminal: pytest-xdist's workers ignore SIGINT.
-  before = signal.signal(signal.SIGINT, signal.default_int_handler)
-  try:
+  with completion_helpers.sigint_handled_by(signal.default_int_handler):
     status, handled, log = _watch_sending(tmp_path,
                                           [signal.SIGINT] * signals)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-  finally:
-    signal.signal(signal.SIGINT, before)
   assert status == 0 and handled == ["a"]
   assert os.listdir(tmp_path / "out") == ([] if signals == 2 else ["a"])
   summary = log.lines[-1]
@@ -334,13 +327,10 @@ def test_signals_stop_the_watch(tmp_path, signals):
 def test_an_ignored_sigint_stays_ignored(tmp_path):
   """A watch started as a shell's background job (SIGINT ignored) keeps
   ignoring it, as every other command does; SIGTERM still stops it."""
-  before = signal.signal(signal.SIGINT, signal.SIG_IGN)
-  try:
+  with completion_helpers.sigint_handled_by(signal.SIG_IGN):
     status, handled, log = _watch_sending(
       tmp_path, [signal.SIGINT, signal.SIGTERM])
     assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-  finally:
-    signal.signal(signal.SIGINT, before)
   assert status == 0 and handled == ["a"]
   assert os.listdir(tmp_path / "out") == ["a"]
   assert log.lines[-1].startswith("watch stopped by SIGTERM: ")
