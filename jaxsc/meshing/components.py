@@ -33,7 +33,10 @@ def face_adjacency(faces) -> np.ndarray:
   codes = edges[:, 0] * (int(faces.max(initial=0)) + 1) + edges[:, 1]
   order = np.argsort(codes, kind="stable")
   codes = codes[order]
-  _, start, count = np.unique(codes, return_index=True, return_counts=True)
+  # Runs of equal codes in the sorted order: an edge held by exactly two
+  # faces is a run of length two.
+  start = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])
+  count = np.diff(np.r_[start, len(codes)])
   start = start[count == 2]
   pairs = np.stack([owner[order[start]], owner[order[start + 1]]], axis=1)
   return np.sort(pairs[pairs[:, 0] != pairs[:, 1]], axis=1)

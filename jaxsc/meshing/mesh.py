@@ -15,7 +15,6 @@ of a `Mesh` equals the render of the same trimesh to the bit.
 from __future__ import annotations
 
 import dataclasses
-import sys
 
 import numpy as np
 
@@ -75,7 +74,9 @@ class Mesh:
     face)."""
     if not len(self.faces):
       return None
-    used = self.vertices[np.unique(self.faces)]
+    referenced = np.zeros(len(self.vertices), bool)
+    referenced[self.faces] = True
+    used = self.vertices[referenced]
     return np.array([used.min(axis=0), used.max(axis=0)])
 
   @property
@@ -102,12 +103,6 @@ def like(template, vertices: np.ndarray, faces: np.ndarray):
   """
   mesh = Mesh(vertices, faces)
   return mesh if isinstance(template, Mesh) else mesh.to_trimesh()
-
-
-def is_trimesh(mesh) -> bool:
-  """Whether `mesh` is a `trimesh.Trimesh` (without importing trimesh)."""
-  trimesh = sys.modules.get("trimesh")
-  return trimesh is not None and isinstance(mesh, trimesh.Trimesh)
 
 
 def concatenate(meshes) -> Mesh:

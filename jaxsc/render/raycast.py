@@ -117,10 +117,10 @@ class Renderer:
       raise ValueError("Renderer: mesh must be a triangle mesh with faces")
     self.mesh = mesh
     surface = Mesh.of(mesh)
-    self._scene = _EmbreeScene(surface)
+    lo, hi = surface.bounds
+    self._scene = _EmbreeScene(surface, lo, hi)
     self._v0 = surface.triangles[:, 0]
     self._face_normals = surface.face_normals
-    lo, hi = surface.bounds
     self._corners = np.array([[x, y, z] for x in (lo[0], hi[0])
                               for y in (lo[1], hi[1])
                               for z in (lo[2], hi[2])])
@@ -210,11 +210,11 @@ class _EmbreeScene:
   scaled to a diagonal of 100 first, and each ray with it.
   """
 
-  def __init__(self, mesh: Mesh):
+  def __init__(self, mesh: Mesh, lo: np.ndarray, hi: np.ndarray):
+    """`lo`, `hi`: `(3,)` corners of the mesh's bounds (`Mesh.bounds`)."""
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
-    lo, hi = mesh.bounds
     self._scale = 100.0 / float(np.linalg.norm(hi - lo))
     self._origin = mesh.vertices.min(axis=0)
     self._scene = rtcore_scene.EmbreeScene()

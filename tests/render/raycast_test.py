@@ -210,7 +210,8 @@ def test_first_hits_equal_trimesh_intersector():
   origins = rng.normal(size=(4000, 3)) * 0.05
   dirs = (0.4 * rng.normal(size=(4000, 3))
           + np.array([0.1, -0.2, 1.5]) - origins)
-  ours = raycast._EmbreeScene(Mesh.of(sphere)).first_hits(origins, dirs)
+  light = Mesh.of(sphere)
+  ours = raycast._EmbreeScene(light, *light.bounds).first_hits(origins, dirs)
   theirs = trimesh.ray.ray_pyembree.RayMeshIntersector(
     sphere).intersects_first(origins, dirs)
   assert (ours >= 0).sum() > 1000 and (ours < 0).sum() > 100
